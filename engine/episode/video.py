@@ -1,0 +1,172 @@
+"""MP4 video helpers. Public frames are RGB uint8 [H, W, 3]; OpenCV's BGR stays inside."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from types import TracebackType
+
+import cv2
+import numpy as np
+
+from .errors import EpisodeError
+
+FOURCC = "mp4v"
+
+
+class VideoWriter:
+    """Write RGB uint8 frames [height, width, 3] to an MP4 (codec mp4v) at ``fps``.
+    Width and height must be even (mp4v would silently crop)."""
+
+    def __init__(self, path: str | Path, fps: float, width: int, height: int) -> None:
+        self.path = Path(path)
+        self.width, self.height = int(width), int(height)
+        self.num_frames = 0
+        self._w = None
+        if self.width % 2 or self.height % 2 or self.width <= 0 or self.height <= 0:
+            # mp4v silently crops odd sizes to even ones.
+            raise ValueError(f"{self.path}: video width and height must be even and > 0, got "
+                             f"{self.width}x{self.height} (crop the images and adjust K)")
+        self._w = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*FOURCC), float(fps),
+                                  (self.width, self.height))
+        if not self._w.isOpened():
+            raise EpisodeError(f"{self.path}: cannot open video for writing")
+
+    def write(self, rgb: np.ndarray, name: str = "rgb") -> None:
+        """Append one frame; ``name`` is used in the error message for a bad frame."""
+        if self._w is None:
+            raise EpisodeError(f"{self.path}: video writer is closed")
+        check_rgb(rgb, self.height, self.width, name)
+        self._w.write(cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
+        self.num_frames += 1
+
+    def close(self) -> None:
+        if self._w is not None:
+            self._w.release()
+            self._w = None
+
+    def __enter__(self) -> VideoWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+
+def check_rgb(rgb: np.ndarray, height: int, width: int, name: str = "rgb") -> None:
+    """Raise ValueError naming ``name`` unless ``rgb`` is uint8 [height, width, 3]."""
+    a = np.asarray(rgb)
+    if a.dtype != np.uint8 or a.shape != (height, width, 3):
+        raise ValueError(f"{name}: expected uint8 array of shape {[height, width, 3]}, "
+                         f"got {a.dtype} {list(a.shape)}")
+
+
+def _open(path: str | Path) -> cv2.VideoCapture:
+    p = Path(path)
+    if not p.is_file():
+        raise EpisodeError(f"{p}: video file not found")
+    cap = cv2.VideoCapture(str(p))
+    if not cap.isOpened():
+        cap.release()
+        raise EpisodeError(f"{p}: cannot decode video")
+    return cap
+
+
+def iter_video(path: str | Path) -> Iterator[np.ndarray]:
+    """Yield the frames of a video as RGB uint8 [H, W, 3]. Raises EpisodeError naming the
+    file when it cannot be decoded (including a file with no decodable frame)."""
+    cap = _open(path)
+    try:
+        n = 0
+        while True:
+            ok, bgr = cap.read()
+            if not ok:
+                break
+            n += 1
+            yield cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        if n == 0:
+            raise EpisodeError(f"{path}: cannot decode video (no frames)")
+    finally:
+        cap.release()
+
+
+def read_video(path: str | Path) -> np.ndarray:
+    """All frames as RGB uint8 [N, H, W, 3]."""
+    return np.stack(list(iter_video(path)))
+
+
+def count_frames(path: str | Path) -> int:
+    """Exact number of frames, by decoding (container frame counts can be approximate)."""
+    cap = _open(path)
+    try:
+        n = 0
+        while cap.grab():
+            n += 1
+    finally:
+        cap.release()
+    if n == 0:
+        raise EpisodeError(f"{path}: cannot decode video (no frames)")
+    return n
+
+
+def probe_video(path: str | Path) -> tuple[int, int, int]:
+    """(num_frames, width, height) by decoding every frame; EpisodeError when undecodable
+    or when frame sizes vary."""
+    n, size = 0, None
+    for frame in iter_video(path):
+        s = (frame.shape[1], frame.shape[0])
+        if size is None:
+            size = s
+        elif s != size:
+            raise EpisodeError(f"{path}: frame {n} is {s[0]}x{s[1]}, frame 0 is "
+                               f"{size[0]}x{size[1]}")
+        n += 1
+    assert size is not None
+    return n, size[0], size[1]
+
+
+class VideoReader:
+    """Exact random access to frames: decodes forward from the current position and reopens
+    for backward jumps (no reliance on container seeking). Use as a context manager or
+    call :meth:`close`."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._cap: cv2.VideoCapture | None = None
+        self._next = 0  # index of the frame the next read() returns
+        self._len: int | None = None
+
+    def __len__(self) -> int:
+        if self._len is None:
+            self._len = count_frames(self.path)
+        return self._len
+
+    def read(self, i: int) -> np.ndarray:
+        """Frame ``i`` as RGB uint8 [H, W, 3]; IndexError when out of range."""
+        if i < 0:
+            i += len(self)
+        if i < 0 or (self._len is not None and i >= self._len):
+            raise IndexError(f"{self.path}: frame {i} out of range")
+        if self._cap is None or i < self._next:
+            self.close()
+            self._cap, self._next = _open(self.path), 0
+        while self._next < i:
+            if not self._cap.grab():
+                raise IndexError(f"{self.path}: frame {i} out of range ({self._next} frames)")
+            self._next += 1
+        ok, bgr = self._cap.read()
+        if not ok:
+            raise IndexError(f"{self.path}: frame {i} out of range ({self._next} frames)")
+        self._next += 1
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    def close(self) -> None:
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+
+    def __enter__(self) -> VideoReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
