@@ -86,6 +86,7 @@ class SynthObject:
     slide_damping: float = 0.0
     slide_frictionloss: float = 0.0
     T_world_obj: np.ndarray = field(default_factory=lambda: np.eye(4))
+    exclude: tuple[str, ...] = ()  # objects this one never collides with (guided parts)
 
     def mesh(self) -> trimesh.Trimesh:
         meshes = [p.trimesh() for p in self.parts if p.visual]
@@ -159,7 +160,7 @@ def drawer(width=0.30, depth=0.30, height=0.16, wall=0.012) -> SynthObject:
     ]
     return SynthObject("drawer", parts, rgba=(0.80, 0.64, 0.44, 1.0), mass_kg=0.6, friction=0.5,
                        joint="slide", slide_axis=(0.0, -1.0, 0.0), slide_range_m=(0.0, 0.22),
-                       slide_damping=4.0, slide_frictionloss=0.3)
+                       slide_damping=6.0, slide_frictionloss=1.5, exclude=("cabinet",))
 
 
 def cube(edge=0.05) -> SynthObject:
@@ -184,7 +185,7 @@ def hammer_holder(length: float) -> SynthObject:
         parts += [Part("box", (0.014, 0.035, 0.024), (x, 0, 0.024)),
                   Part("box", (0.014, 0.008, 0.016), (x, -0.027, 0.064)),
                   Part("box", (0.014, 0.008, 0.016), (x, 0.027, 0.064))]
-    parts.append(Part("box", (length / 2, 0.035, 0.006), (length / 2, 0, 0.006)))
+    parts.append(Part("box", ((length - 0.04) / 2, 0.035, 0.006), ((length - 0.04) / 2, 0, 0.006)))
     return SynthObject("holder", parts, rgba=(0.35, 0.50, 0.30, 1.0), mass_kg=1.0, joint="fixed")
 
 
@@ -199,7 +200,7 @@ def nail() -> SynthObject:
              Part("cylinder", (0.009, 0.002), (0, 0, 0.031))]
     return SynthObject("nail", parts, rgba=(0.75, 0.75, 0.78, 1.0), mass_kg=0.01,
                        joint="slide", slide_axis=(0, 0, -1.0), slide_range_m=(0.0, 0.025),
-                       slide_damping=2.0, slide_frictionloss=2.0)
+                       slide_damping=2.0, slide_frictionloss=2.0, exclude=("board",))
 
 
 def water_bottle(rng: np.random.Generator) -> SynthObject:

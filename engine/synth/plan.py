@@ -41,6 +41,7 @@ POSTURES: dict[str, np.ndarray] = {
     "wrap_thumb_first": _posture((0.9, 0.8, 0.3, 0.3), (0.0, 0.7, 0.9, 0.5)),
     # hook: MCP nearly straight, PIP/DIP curled
     "hook": _posture((0.25, 0.0, 0.1, 0.1), (0.0, 0.35, 1.7, 1.2)),
+    "unhook": _posture((0.25, 0.0, 0.1, 0.1), (0.0, 0.35, 0.7, 0.4)),
     # precision grasp from above: thumb opposes index + middle, ring/pinky tucked
     "pinch_open": _posture((1.0, 0.6, 0.0, 0.0), (0.05, 0.35, 0.25, 0.15), (0.0, 0.35, 0.25, 0.15),
                            (-0.05, 0.9, 1.0, 0.6), (-0.1, 0.9, 1.0, 0.6)),
@@ -65,20 +66,32 @@ def _min_jerk(s: np.ndarray) -> np.ndarray:
 class WristPlan:
     """Piecewise minimum-jerk interpolation of keyframes."""
 
-    def __init__(self, keyframes: list[Keyframe]):
+    def __init__(self, keyframes: list[Keyframe], feedback: list | None = None):
         if len(keyframes) < 2:
             raise ValueError("a plan needs at least two keyframes")
         ts = [k.t for k in keyframes]
         if any(b <= a for a, b in zip(ts, ts[1:])):
             raise ValueError(f"keyframe times must increase, got {ts}")
         self.keyframes = keyframes
+        # Visual feedback of the human: (time s, object name, planned object position).
+        # At that time the remaining path is shifted by (planned − observed) position, the
+        # way a person corrects for an object that settled differently in the hand.
+        self.feedback = list(feedback or [])
+
+    def shift_after(self, t: float, delta: np.ndarray) -> None:
+        """Translate every keyframe later than t by ``delta`` (m)."""
+        for k in self.keyframes:
+            if k.t > t:
+                k.pos = k.pos + delta
 
     @property
     def duration(self) -> float:
         return self.keyframes[-1].t
 
     def scaled(self, factor: float) -> "WristPlan":
-        return WristPlan([Keyframe(k.t * factor, k.pos, k.R, k.fingers, k.label) for k in self.keyframes])
+        return WristPlan([Keyframe(k.t * factor, k.pos.copy(), k.R, k.fingers, k.label)
+                          for k in self.keyframes],
+                         [(t * factor, name, p) for t, name, p in self.feedback])
 
     def phase(self, t: float) -> str:
         """Label of the segment that ends at the next keyframe after t."""
@@ -96,7 +109,8 @@ class WristPlan:
         i = int(np.searchsorted([k.t for k in kf], t, side="right")) - 1
         a, b = kf[i], kf[i + 1]
         s = (t - a.t) / (b.t - a.t)
-        w = float(_min_jerk(np.array(s)))
+        s = min(max(s, 0.0), 1.0)
+        w = float(np.clip(_min_jerk(np.array(s)), 0.0, 1.0))
         pos = (1 - w) * a.pos + w * b.pos
         rots = Rotation.from_matrix(np.stack([a.R, b.R]))
         R = Slerp([0.0, 1.0], rots)([w]).as_matrix()[0]

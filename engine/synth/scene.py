@@ -196,6 +196,11 @@ def build_world(objects: list[SynthObject], hand: HandParams, style: SceneStyle,
 
     for obj in objects:
         _add_object(spec, obj)
+    for obj in objects:
+        for other in obj.exclude:
+            ex = spec.add_exclude()
+            ex.bodyname1 = obj.name
+            ex.bodyname2 = other
     hand_info = add_human_hand(spec, hand, init_pos=hand_init_pos)
     # the human arm never collides with the head body (no geoms there anyway)
     model = spec.compile()

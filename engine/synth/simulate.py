@@ -165,8 +165,13 @@ class HumanSim:
         pc = {p: np.zeros(N, bool) for p in pairs}
         steps = 0
         dt_frame = 1.0 / self.fps
+        pending = sorted(self.plan.feedback, key=lambda f: f[0])
         for k in range(N):
             t = k * dt_frame
+            while pending and t >= pending[0][0]:
+                _, name, planned = pending.pop(0)
+                observed = d.xpos[self.info.object_body_ids[name]]
+                self.plan.shift_after(t, np.asarray(planned) - observed)
             if k > 0:
                 self._set_kinematics(k, t)
                 hflags = {n: False for n in names}

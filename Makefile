@@ -1,0 +1,63 @@
+# EgoEngine developer entry points. `make demo` and `make test` bootstrap $(VENV) when missing.
+
+VENV ?= .venv
+PYTHON ?= python3
+# Installed before the package: a bare `torch` requirement would pull a multi-GB CUDA build.
+TORCH_SPEC ?= torch==2.13.0
+DEMO_OUT ?= demo_out/mustard_seed0
+STAMP := $(VENV)/.egoengine-installed
+
+# Offscreen MuJoCo rendering (CPU llvmpipe here, the GPU on a CUDA worker).
+MUJOCO_GL ?= egl
+PYOPENGL_PLATFORM ?= egl
+export MUJOCO_GL PYOPENGL_PLATFORM
+
+.PHONY: bootstrap egl demo test test-fast bench-synth clean clean-venv
+
+# Re-runs when pyproject.toml changes (the stamp lives inside the venv, so a deleted venv
+# is rebuilt too).
+$(STAMP): pyproject.toml
+	@test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install --upgrade pip
+	$(VENV)/bin/python -m pip install '$(TORCH_SPEC)'
+	$(VENV)/bin/python -m pip install -e '.[test]'
+	@touch $@
+
+bootstrap: egl $(STAMP)
+
+# EGL for offscreen rendering: installed with apt-get when running as root, else explained.
+egl:
+	@if ! { ldconfig -p 2>/dev/null || /sbin/ldconfig -p 2>/dev/null; } | grep -q libEGL.so.1; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "libEGL.so.1 missing: installing Debian's libegl1 libgl1"; \
+	    apt-get update && apt-get install -y --no-install-recommends libegl1 libgl1; \
+	  else \
+	    echo "libEGL.so.1 missing: rendering needs it; install Debian's libegl1 and libgl1" \
+	         "(sudo apt-get install libegl1 libgl1)"; \
+	  fi; \
+	fi
+
+demo: bootstrap
+	$(VENV)/bin/egoengine synth --task mustard --seed 0 --out $(DEMO_OUT)
+	@echo
+	@echo "Episode written to $(DEMO_OUT)"
+	@echo "Preview:"; find $(DEMO_OUT) -name 'preview*' 2>/dev/null | sed 's/^/  /' | grep . \
+	  || echo "  (no preview file found; preview=false?)"
+
+test: bootstrap
+	$(VENV)/bin/python -m pytest -q
+
+test-fast: bootstrap
+	$(VENV)/bin/python -m pytest -q -m "not slow"
+
+bench-synth: bootstrap
+	@mkdir -p benchmarks/results
+	$(VENV)/bin/python benchmarks/synth_quality.py --seeds 20 --json benchmarks/results/synth_quality.json
+
+# Outputs and caches; the venv stays (see clean-venv).
+clean:
+	rm -rf demo_out out .pytest_cache
+	find . -path ./$(VENV) -prune -o -name __pycache__ -type d -prune -exec rm -rf {} +
+
+clean-venv:
+	rm -rf $(VENV)

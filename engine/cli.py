@@ -1,0 +1,233 @@
+"""The ``egoengine`` command line: ``synth``, ``validate``, ``config show``.
+
+Exit codes: 0 success, 1 the work itself failed (invalid episode, synthesis error),
+2 bad usage (arguments, config). Every user error is one line on stderr.
+Heavy modules (the synthetic world, the episode format) are imported inside the commands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from importlib import metadata
+from pathlib import Path
+from typing import Any, NoReturn, TextIO
+
+import yaml
+
+from engine.config import ConfigError, EngineConfig, dump_config, load_config
+
+TASKS: tuple[str, ...] = ("mustard", "drawer", "hammer", "flower")
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser whose errors are one line (no usage block)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+class UsageError(Exception):
+    """A bad argument, reported as one line with exit code 2."""
+
+
+def _version() -> str:
+    try:
+        return metadata.version("egoengine")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _add_config_args(p: argparse.ArgumentParser) -> None:
+    """``--config FILE`` and trailing ``key=value`` overrides."""
+    p.add_argument("--config", metavar="FILE", help="YAML preset (default: built-in defaults)")
+    p.add_argument("overrides", nargs="*", metavar="key=value",
+                   help="dotted overrides applied after the file, e.g. synth.width=320")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``egoengine``."""
+    parser = _Parser(prog="egoengine", description="EgoEngine: egocentric human videos -> "
+                     "robot demonstrations.")
+    parser.add_argument("--version", action="version", version=f"egoengine {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("synth", help="generate one synthetic egocentric episode",
+                       description="Generate one episode of the synthetic egocentric world.")
+    p.add_argument("--task", required=True, metavar="{" + ",".join(TASKS) + "}",
+                   help="task to perform")
+    p.add_argument("--seed", required=True, type=int, metavar="N", help="random seed (>= 0)")
+    p.add_argument("--out", required=True, metavar="DIR", help="episode folder to write")
+    p.add_argument("--seconds", type=float, metavar="S",
+                   help="episode length in seconds (default: the task's own length)")
+    _add_config_args(p)
+    p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser("validate", help="check an episode folder",
+                       description="Check an episode folder against the episode format.")
+    p.add_argument("path", metavar="PATH", help="episode folder")
+    p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("config", help="inspect the configuration")
+    config_sub = p.add_subparsers(dest="config_command", metavar="ACTION", required=True)
+    p = config_sub.add_parser("show", help="print the resolved configuration as YAML")
+    _add_config_args(p)
+    p.set_defaults(func=cmd_config_show)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``egoengine`` with ``argv`` (default: ``sys.argv[1:]``); returns the exit code."""
+    parser = build_parser()
+    try:
+        args, extra = parser.parse_known_args(argv)
+    except SystemExit as e:  # --help, --version, argument errors
+        return int(e.code) if isinstance(e.code, int) else EXIT_USAGE
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    prog = f"egoengine {args.command}"
+    # key=value items after an option (``--out d a=1 --seed 0 b=2``) arrive as extras.
+    flags = [x for x in extra if x.startswith("-")]
+    if flags:
+        print(f"{prog}: error: unrecognized arguments: {' '.join(flags)}", file=sys.stderr)
+        return EXIT_USAGE
+    if extra:
+        if not hasattr(args, "overrides"):
+            print(f"{prog}: error: unexpected arguments: {' '.join(extra)}", file=sys.stderr)
+            return EXIT_USAGE
+        args.overrides = [*args.overrides, *extra]
+    try:
+        return int(args.func(args))
+    except UsageError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except ConfigError as e:
+        for line in e.problems:
+            print(f"{prog}: config error: {line}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+# ------------------------------------------------------------------------------ synth
+def check_output_folder(out: Path) -> None:
+    """Raise :class:`UsageError` unless ``out`` can be written: creates its parent folder
+    and a temporary file there (removed again). ``out`` itself is not created."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} exists and is not a folder")
+    parent = out.absolute().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"cannot create the parent folder of --out {out}: "
+                         f"{e.strerror or e}") from None
+    for folder in [parent, *([out] if out.is_dir() else [])]:
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=".egoengine-write-test-", dir=folder)
+        except OSError as e:
+            raise UsageError(f"output folder {folder} is not writable: "
+                             f"{e.strerror or e}") from None
+        os.close(fd)
+        os.unlink(tmp)
+
+
+class Progress:
+    """``progress(done, total, stage)`` callback: a ``\\r``-updated line on a terminal,
+    otherwise one line per stage at every 25 %."""
+
+    def __init__(self, stream: TextIO | None = None) -> None:
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.stage: str | None = None
+        self.quarter = -1  # last quarter printed for the current stage (non-TTY)
+        self.open_line = False  # a \r line is waiting for its newline (TTY)
+
+    def __call__(self, done: int, total: int, stage: str) -> None:
+        if stage != self.stage:
+            self.close()
+            self.stage, self.quarter = stage, -1
+        if self.tty:
+            self.stream.write(f"\r[{stage}] {done}/{total}")
+            self.open_line = True
+            if total > 0 and done >= total:
+                self.close()
+        else:
+            quarter = 4 if total <= 0 else min(4, (4 * done) // total)
+            if quarter > self.quarter:
+                self.quarter = quarter
+                self.stream.write(f"[{stage}] {done}/{total}\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        """End a pending terminal line."""
+        if self.open_line:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.open_line = False
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    """``egoengine synth``: arguments, then config, then the output folder, then generate."""
+    if args.task not in TASKS:
+        raise UsageError(f"unknown task {args.task!r} (valid tasks: {', '.join(TASKS)})")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    if args.seconds is not None and not (math.isfinite(args.seconds) and args.seconds > 0):
+        raise UsageError(f"--seconds must be a positive number of seconds, got {args.seconds}")
+    cfg = load_config(args.config, args.overrides)
+    out = Path(args.out)
+    check_output_folder(out)
+
+    try:
+        from engine.synth.generate import synthesize
+    except ImportError as e:
+        print(f"egoengine synth: error: the synthetic world is not available: {e}",
+              file=sys.stderr)
+        return EXIT_FAILED
+    progress = Progress()
+    try:
+        summary = synthesize(task=args.task, seed=args.seed, out_dir=out, cfg=cfg.synth,
+                             seconds=args.seconds, progress=progress)
+    except Exception as e:
+        progress.close()
+        if os.environ.get("EGOENGINE_DEBUG"):
+            raise
+        print(f"egoengine synth: error: synthesis failed: {type(e).__name__}: {e} "
+              "(set EGOENGINE_DEBUG=1 for the traceback)", file=sys.stderr)
+        return EXIT_FAILED
+    progress.close()
+    print(json.dumps(summary, indent=2, default=str))
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- validate
+def cmd_validate(args: argparse.Namespace) -> int:
+    """``egoengine validate PATH``: one line per problem on stdout; exit 1 if any."""
+    from engine.episode import validate_episode
+
+    problems = validate_episode(args.path)
+    for problem in problems:
+        print(f"{args.path}: {problem}")
+    if problems:
+        return EXIT_FAILED
+    meta: dict[str, Any] = json.loads((Path(args.path) / "episode.json").read_text())
+    print(f"{args.path}: valid episode ({meta['num_frames']} frames, task {meta['task']})")
+    return EXIT_OK
+
+
+# ----------------------------------------------------------------------------- config
+def cmd_config_show(args: argparse.Namespace) -> int:
+    """``egoengine config show``: the resolved config as YAML on stdout."""
+    cfg: EngineConfig = load_config(args.config, args.overrides)
+    sys.stdout.write(yaml.safe_dump(dump_config(cfg), sort_keys=False,
+                                    default_flow_style=None))
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
