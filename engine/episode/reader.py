@@ -170,6 +170,14 @@ class Episode:
         d = _load_npz(self.root / "gt" / "keypoints.npz", np.float32)
         return d["keypoints"] if d is not None else None
 
+    def gt_wrist_pose(self) -> np.ndarray | None:
+        """True wrist poses [N,2,4,4] T_world_wrist (NaN for an absent hand), if written."""
+        path = self.root / "gt" / "keypoints.npz"
+        if not path.exists():
+            return None
+        with np.load(path) as z:
+            return z["wrist_pose"].astype(np.float64) if "wrist_pose" in z.files else None
+
     def gt_joint_angles(self) -> np.ndarray | None:
         """True hand joint angles [N,2,J] radians (NaN for an absent hand); joint order in
         gt_meta()["joint_names"]."""

@@ -26,8 +26,8 @@ from .meta import MESH_SUFFIXES, SCHEMA_VERSION, DepthSpec, EpisodeMeta, StereoS
 from .validate import validate_episode
 from .video import VideoWriter, check_rgb
 
-GT_KEYS = ("object_poses", "contacts", "joint_angles", "joint_names", "keypoints", "success",
-           "labels", "meta")
+GT_KEYS = ("object_poses", "contacts", "joint_angles", "joint_names", "keypoints", "wrist_pose",
+           "success", "labels", "meta")
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 DEPTH_SCALE_M = 0.001  # depth PNG unit: millimetres
 
@@ -271,7 +271,14 @@ class EpisodeWriter:
             if k.shape != (n, 2, 21, 3):
                 raise ValueError(f"gt.keypoints: expected shape {[n, 2, 21, 3]}, "
                                  f"got {list(k.shape)}")
-            np.savez_compressed(d / "keypoints.npz", keypoints=k)
+            extra = {}
+            if gt.get("wrist_pose") is not None:
+                wp = np.asarray(gt["wrist_pose"], dtype=np.float64)
+                if wp.shape != (n, 2, 4, 4):
+                    raise ValueError(f"gt.wrist_pose: expected shape {[n, 2, 4, 4]}, "
+                                     f"got {list(wp.shape)}")
+                extra["wrist_pose"] = wp
+            np.savez_compressed(d / "keypoints.npz", keypoints=k, **extra)
         if gt.get("success") is not None:
             s = gt["success"]
             if not (isinstance(s, dict) and isinstance(s.get("success"), bool)):

@@ -172,7 +172,7 @@ def hammer(rng: np.random.Generator) -> SynthObject:
     """Handle along +x from the butt (origin at the handle axis at the butt end), head at +x."""
     L = 0.26 * rng.uniform(0.96, 1.04)
     parts = [
-        Part("cylinder", (0.0135, L / 2), (L / 2, 0, 0), euler_xyz=(0, np.pi / 2, 0)),
+        Part("box", (L / 2, 0.0115, 0.0155), (L / 2, 0, 0)),  # oval-ish handle: no rolling
         Part("cylinder", (0.017, 0.050), (L + 0.012, 0, 0.0)),  # head, vertical: strikes downward
     ]
     return SynthObject("hammer", parts, rgba=(0.25, 0.25, 0.28, 1.0), mass_kg=0.35, friction=0.9)
@@ -200,7 +200,7 @@ def nail() -> SynthObject:
              Part("cylinder", (0.009, 0.002), (0, 0, 0.031))]
     return SynthObject("nail", parts, rgba=(0.75, 0.75, 0.78, 1.0), mass_kg=0.01,
                        joint="slide", slide_axis=(0, 0, -1.0), slide_range_m=(0.0, 0.025),
-                       slide_damping=2.0, slide_frictionloss=2.0, exclude=("board",))
+                       slide_damping=2.0, slide_frictionloss=0.8, exclude=("board",))
 
 
 def water_bottle(rng: np.random.Generator) -> SynthObject:

@@ -73,7 +73,8 @@ class WristPlan:
         if any(b <= a for a, b in zip(ts, ts[1:])):
             raise ValueError(f"keyframe times must increase, got {ts}")
         self.keyframes = keyframes
-        # Visual feedback of the human: (time s, object name, planned object position).
+        # Visual feedback of the human: (time s, object name, planned world position of an
+        # object point[, that point in the object frame — default the origin]).
         # At that time the remaining path is shifted by (planned − observed) position, the
         # way a person corrects for an object that settled differently in the hand.
         self.feedback = list(feedback or [])
@@ -91,7 +92,7 @@ class WristPlan:
     def scaled(self, factor: float) -> "WristPlan":
         return WristPlan([Keyframe(k.t * factor, k.pos.copy(), k.R, k.fingers, k.label)
                           for k in self.keyframes],
-                         [(t * factor, name, p) for t, name, p in self.feedback])
+                         [(f[0] * factor,) + tuple(f[1:]) for f in self.feedback])
 
     def phase(self, t: float) -> str:
         """Label of the segment that ends at the next keyframe after t."""

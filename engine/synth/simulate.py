@@ -169,8 +169,10 @@ class HumanSim:
         for k in range(N):
             t = k * dt_frame
             while pending and t >= pending[0][0]:
-                _, name, planned = pending.pop(0)
-                observed = d.xpos[self.info.object_body_ids[name]]
+                _, name, planned, *point = pending.pop(0)
+                b = self.info.object_body_ids[name]
+                local = np.asarray(point[0]) if point else np.zeros(3)
+                observed = d.xpos[b] + d.xmat[b].reshape(3, 3) @ local
                 self.plan.shift_after(t, np.asarray(planned) - observed)
             if k > 0:
                 self._set_kinematics(k, t)

@@ -136,10 +136,14 @@ def top_pick(c, fingers_xy, radius, zt, s, t0=0.0, start=None, lift_m=0.13,
 
 def place_and_retract(kf: list, w_above: np.ndarray, R: np.ndarray, t: float,
                       lower_m: float, back_xy=(0.3, -0.9)) -> list:
-    """Append: lower by ``lower_m``, open, withdraw and rise."""
+    """Append: lower by ``lower_m``, open, withdraw (along ``back_xy``, or straight up when
+    None) and rise."""
     o = POSTURES["open"]
-    back = np.array([back_xy[0], back_xy[1], 0.0])
-    back /= np.linalg.norm(back)
+    if back_xy is None:
+        back = np.zeros(3)
+    else:
+        back = np.array([back_xy[0], back_xy[1], 0.0])
+        back /= np.linalg.norm(back)
     w_low = w_above - lower_m * UP
     return kf + [Keyframe(t + 0.8, w_low, R, POSTURES["wrap"], "lower"),
                  Keyframe(t + 1.3, w_low, R, o, "release"),
@@ -179,7 +183,7 @@ def tilt_of(T: np.ndarray) -> float:
 # ------------------------------------------------------------------------ mustard
 class Mustard(Task):
     """Pick the mustard bottle and place it on the plate.
-    Randomisation: bottle in a 10×10 cm square, ±30° yaw."""
+    Randomisation: bottle in a 10×10 cm square, ±30 deg yaw."""
 
     name = "mustard"
     natural_duration_s = 7.6
@@ -219,12 +223,12 @@ class Mustard(Task):
         ok = (lifted > 0.05 and d_xy < 0.07 and -0.01 < dz < 0.02 and crit["final_tilt_rad"] < 0.35
               and crit["released"])
         return {"success": bool(ok), "criteria": crit,
-                "rule": "bottle lifted > 5 cm, ends upright (tilt < 20°) on the plate (centre within 7 cm), released"}
+                "rule": "bottle lifted > 5 cm, ends upright (tilt < 20 deg) on the plate (centre within 7 cm), released"}
 
 
 class Drawer(Task):
     """Open the drawer by its handle, then put the cube inside.
-    Randomisation: cube in a 10×10 cm square, ±30° yaw."""
+    Randomisation: cube in a 10×10 cm square, ±30 deg yaw."""
 
     name = "drawer"
     natural_duration_s = 11.8
@@ -274,7 +278,8 @@ class Drawer(Task):
         dst = np.array([t["cab_xy"][0] + 0.02, t["cab_xy"][1] - 0.15 - self.open_m + 0.08])
         w_over = w_up + np.append(dst - t["cube_xy"], 0.0) + 0.08 * up
         kf.append(Keyframe(9.3, w_over, Rc, POSTURES["wrap"], "transport"))
-        kf = place_and_retract(kf, w_over, Rc, 9.3, 0.13 + 0.08 - 0.022)
+        # lower until the cube is 1.5 cm above the tray floor, then let it drop
+        kf = place_and_retract(kf, w_over, Rc, 9.3, 0.13 + 0.08 - 0.022 - 0.015, back_xy=None)
         return WristPlan(kf, [fb])
 
     def success(self, st, rec):
@@ -302,13 +307,13 @@ class Hammer(Task):
 
     def setup(self, rng, zt):
         ham = O.hammer(rng)
-        L = ham.parts[0].size[1] * 2
+        L = ham.parts[0].size[0] * 2
         hold = O.hammer_holder(L)
         # holder along world x with the butt end at +x; the hammer head points to −x
         bx = 0.22 + rng.uniform(-0.05, 0.05)
         by = 0.24
         hold.T_world_obj = pose([bx, by, zt], np.pi)
-        ham.T_world_obj = pose([bx, by, zt + 0.048 + 0.0135], np.pi)
+        ham.T_world_obj = pose([bx, by, zt + 0.048 + 0.0155], np.pi)
         board = O.nail_board()
         nxy = np.array([-0.12, 0.36]) + rng.uniform(-0.05, 0.05, 2)
         board.T_world_obj = pose([nxy[0], nxy[1], zt])
@@ -316,15 +321,17 @@ class Hammer(Task):
         nail.T_world_obj = pose([nxy[0], nxy[1], zt + 0.040 + 0.008])
         return TaskSetup([ham, hold, board, nail], "hammer",
                          dict(butt_xy=np.array([bx, by]), length=L, nail_xy=nxy,
-                              nail_top=zt + 0.048 + 0.033, handle_r=ham.parts[0].size[0],
-                              handle_z=zt + 0.048 + 0.0135, head_half=0.05))
+                              nail_top=zt + 0.048 + 0.033, handle_r=ham.parts[0].size[2],
+                              handle_z=zt + 0.048 + 0.0155, head_half=0.05))
 
     def plan(self, st, zt, s):
         t = st.targets
         grip_s = 0.10  # grasp point from the butt along the handle (m)
         c = np.array([t["butt_xy"][0] - grip_s, t["butt_xy"][1], t["handle_z"]])
         kf, w_up, R = top_pick(c, [0.0, 1.0], t["handle_r"], zt, s, lift_m=0.16)
-        fb = (kf[-1].t, "hammer", st.objects[0].T_world_obj[:3, 3] + 0.16 * UP)
+        head_local = np.array([t["length"] + 0.012, 0.0, -t["head_half"]])
+        T0 = st.objects[0].T_world_obj
+        fb = (kf[-1].t, "hammer", (T0 @ np.append(head_local, 1))[:3] + 0.16 * UP, head_local)
         # while held, the head centre keeps a fixed offset from the wrist (R is constant)
         head = c + np.array([-(t["length"] + 0.012 - grip_s), 0.0, 0.0])
         head_rel = head - power_grasp(c, R, t["handle_r"], s)
@@ -358,7 +365,7 @@ class Hammer(Task):
 
 class Flower(Task):
     """Pick up the water bottle and aim it at the flower pot.
-    Randomisation: bottle in a 10×10 cm square, ±30° yaw; pot ±5 cm, any rotation."""
+    Randomisation: bottle in a 10×10 cm square, ±30 deg yaw; pot ±5 cm, any rotation."""
 
     name = "flower"
     natural_duration_s = 7.6
@@ -408,8 +415,8 @@ class Flower(Task):
                     held=bool(rec.human_contact["bottle"][-1]))
         ok = lifted > 0.05 and ang_h < 30 and tilt > 45 and crit["distance_to_pot_m"] < 0.3 and crit["held"]
         return {"success": bool(ok), "criteria": crit,
-                "rule": "bottle lifted > 5 cm and finally held tilted > 45° with its top aimed "
-                        "(within 30°) at the pot, within 30 cm of it"}
+                "rule": "bottle lifted > 5 cm and finally held tilted > 45 deg with its top aimed "
+                        "(within 30 deg) at the pot, within 30 cm of it"}
 
 
 TASK_REGISTRY: dict[str, Task] = {"mustard": Mustard(), "drawer": Drawer(), "hammer": Hammer(),

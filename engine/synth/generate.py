@@ -1,0 +1,221 @@
+"""One synthetic episode, end to end: sample the scene, let the human hand perform the
+task in MuJoCo, render the egocentric streams and ground truth, write the canonical
+episode folder (``engine.episode``) and a preview.
+
+Everything is a deterministic function of (task, seed, config).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from engine.config import SynthConfig
+from engine.episode import CameraIntrinsics, EpisodeWriter, HandTracks
+from engine.synth.camera import fovy_deg, head_trajectory, intrinsics
+from engine.synth.hand import SKIN_RGBA_RANGE, HandParams, joint_names
+from engine.synth.preview import write_preview
+from engine.synth.render import FrameRenderer
+from engine.synth.scene import SceneStyle, build_world
+from engine.synth.simulate import HumanSim
+from engine.synth.tasks import TASKS, get_task
+
+Progress = Callable[[int, int, str], None]
+SOURCE = "synthetic"
+MIN_TIME_SCALE = 0.75  # --seconds may compress the task plan to at most this factor
+MAX_TIME_SCALE = 3.0
+
+
+class SynthError(ValueError):
+    """Bad synthesis request (unknown task, impossible duration, ...)."""
+
+
+def _style(rng: np.random.Generator) -> SceneStyle:
+    base = rng.uniform([0.35, 0.25, 0.15], [0.85, 0.75, 0.6])
+    return SceneStyle(
+        table_rgb1=tuple(base),
+        table_rgb2=tuple(np.clip(base * rng.uniform(0.8, 0.95), 0, 1)),
+        table_texture=str(rng.choice(["checker", "gradient", "flat"])),
+        floor_rgb=tuple(rng.uniform(0.2, 0.5, 3)),
+        light_dir=(float(rng.uniform(-0.6, 0.6)), float(rng.uniform(-0.2, 0.8)), -1.0),
+        light_diffuse=float(rng.uniform(0.45, 0.85)),
+        ambient=float(rng.uniform(0.2, 0.45)))
+
+
+def _hand(rng: np.random.Generator, cfg: SynthConfig, side: str) -> HandParams:
+    lo, hi = (np.array(c) for c in SKIN_RGBA_RANGE)
+    skin = lo + rng.uniform() * (hi - lo)
+    return HandParams(side=side, hand_length_m=float(rng.uniform(*cfg.hand_length_range_m)),
+                      skin_rgb=tuple(float(x) for x in skin),
+                      sleeve_rgb=tuple(float(x) for x in rng.uniform(0.1, 0.7, 3)))
+
+
+def project(K: np.ndarray, T_world_cam: np.ndarray, p_world: np.ndarray) -> np.ndarray:
+    """Pixel (u, v) and depth z of world points [...,3] (OpenCV pinhole)."""
+    T_cam_world = np.linalg.inv(T_world_cam)
+    pc = p_world @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+    z = pc[..., 2:3]
+    uv = (pc[..., :2] / z) * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    return np.concatenate([uv, z], axis=-1)
+
+
+def _noisy_tracks(rng, landmarks: np.ndarray, wrist: np.ndarray, noise_m: float,
+                  slot: int) -> HandTracks:
+    """Tracking output: landmarks with i.i.d. Gaussian noise of RMS 3-D error ``noise_m``
+    and a wrist pose perturbed consistently (position as the landmarks, rotation
+    ~1.5° per 5 mm)."""
+    n = len(landmarks)
+    tracks = HandTracks.missing(n)
+    sigma = noise_m / np.sqrt(3.0)
+    tracks.keypoints[:, slot] = landmarks + rng.normal(0, sigma, landmarks.shape)
+    from scipy.spatial.transform import Rotation
+    rot_sigma = np.radians(1.5) * (noise_m / 0.005)
+    W = wrist.copy()
+    if noise_m > 0:
+        dR = Rotation.from_rotvec(rng.normal(0, rot_sigma / np.sqrt(3), (n, 3))).as_matrix()
+        W[:, :3, :3] = W[:, :3, :3] @ dR
+        W[:, :3, 3] += rng.normal(0, sigma, (n, 3))
+    tracks.wrist_pose[:, slot] = W
+    tracks.confidence[:, slot] = 1.0
+    return tracks
+
+
+def synthesize(task: str, seed: int, out_dir: str | Path, cfg: SynthConfig | None = None,
+               seconds: float | None = None, progress: Progress | None = None) -> dict:
+    """Generate one episode folder at ``out_dir``; returns a JSON-able summary."""
+    cfg = cfg or SynthConfig()
+    if task not in TASKS:
+        raise SynthError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
+    if seconds is not None and not (seconds > 0):
+        raise SynthError(f"--seconds must be positive, got {seconds}")
+    t_start = time.perf_counter()
+    rng = np.random.default_rng([seed, TASKS.index(task)])
+    spec = get_task(task)
+    zt = float(rng.uniform(*cfg.table_height_range_m))
+    setup = spec.setup(rng, zt)
+    hand = _hand(rng, cfg, spec.hand_side)
+    style = _style(rng)
+    plan = spec.plan(setup, zt, hand.scale)
+    if seconds is not None:
+        factor = seconds / plan.duration
+        if factor < MIN_TIME_SCALE:
+            raise SynthError(f"--seconds {seconds:g} is too short for task {task!r}: its plan "
+                             f"takes {plan.duration:.1f} s and may be compressed to at least "
+                             f"{plan.duration * MIN_TIME_SCALE:.1f} s")
+        if factor > MAX_TIME_SCALE:
+            raise SynthError(f"--seconds {seconds:g} is too long for task {task!r} "
+                             f"(at most {plan.duration * MAX_TIME_SCALE:.1f} s)")
+        plan = plan.scaled(factor)
+    fps = cfg.fps
+    n = int(round(plan.duration * fps)) + 1
+    K = intrinsics(cfg.width, cfg.height, cfg.hfov_deg)
+    info = build_world(setup.objects, hand, style, table_top_z=zt, fps=fps,
+                       substeps=cfg.substeps, width=cfg.width, height=cfg.height,
+                       fovy_deg=fovy_deg(K, cfg.height), stereo_baseline_m=cfg.stereo_baseline_m,
+                       hand_init_pos=plan(0.0)[0])
+    t = np.arange(n) / fps
+    hand_path = np.stack([plan(x)[0] for x in t])
+    workspace = np.array([0.0, 0.3, zt])
+    T_world_cam = head_trajectory(rng, t, hand_path, workspace,
+                                  eye_height_m=float(rng.uniform(*cfg.eye_height_range_m)))
+    sim = HumanSim(info, plan, T_world_cam, fps, hand.scale)
+    if progress:
+        progress(0, n, "physics")
+    res = sim.run(n, spec.contact_pairs)
+    t_physics = time.perf_counter() - t_start
+    success = spec.success(setup, res.record)
+
+    names = [o.name for o in setup.objects]
+    geom_label = np.zeros(info.model.ngeom + 1, np.uint8)  # index geom_id + 1 (−1 → 0)
+    for k, name in enumerate(names):
+        for g in info.object_geom_ids[name]:
+            geom_label[g + 1] = k + 1
+    human = np.zeros(info.model.ngeom + 1, bool)
+    human[np.array(info.human_geom_ids) + 1] = True
+
+    cam = CameraIntrinsics(width=cfg.width, height=cfg.height, K=K)
+    slot = 1 if spec.hand_side == "right" else 0
+    tracks = _noisy_tracks(rng, res.landmarks, res.wrist_pose, cfg.keypoint_noise_m, slot)
+    t_render0 = time.perf_counter()
+    out_dir = Path(out_dir)
+    preview_rgb, preview_idx = [], set(np.linspace(0, n - 1, cfg.preview_frames).astype(int))
+    with FrameRenderer(info.model, cfg.width, cfg.height) as rnd:
+        frames = _render_frame(sim, res, rnd, 0, cfg, geom_label, human)
+        prompt = _prompt_point(frames["labels"], names.index(setup.task_object) + 1)
+        extra = dict(seed=seed, generator="engine.synth", task_success=success["success"],
+                     hand_length_m=hand.hand_length_m, table_top_z_m=zt,
+                     keypoint_noise_m=cfg.keypoint_noise_m, hfov_deg=cfg.hfov_deg,
+                     plan=[dict(t_s=k.t, phase=k.label) for k in plan.keyframes])
+        with EpisodeWriter(out_dir, episode_id=f"{task}_seed{seed}", source=SOURCE, task=task,
+                           fps=fps, camera=cam, hands=[spec.hand_side],
+                           task_object=setup.task_object, prompt_point=prompt,
+                           stereo_baseline_m=cfg.stereo_baseline_m if cfg.write_stereo else None,
+                           write_depth=cfg.write_depth, extra=extra) as w:
+            for k in range(n):
+                if k > 0:
+                    frames = _render_frame(sim, res, rnd, k, cfg, geom_label, human)
+                w.add_frame(frames["rgb"], depth_m=frames["depth"] if cfg.write_depth else None,
+                            stereo_right=frames.get("right"), gt_human_mask=frames["human"],
+                            gt_object_labels=frames["labels"])
+                if k in preview_idx:
+                    preview_rgb.append((k, frames["rgb"], frames["human"]))
+                if progress and (k % 10 == 0 or k == n - 1):
+                    progress(k + 1, n, "render")
+            t_render = time.perf_counter() - t_render0
+            angles = np.full((n, 2, 20), np.nan)
+            angles[:, slot] = res.joint_angles
+            gt_kp = np.full((n, 2, 21, 3), np.nan, np.float32)
+            gt_kp[:, slot] = res.landmarks
+            gt_wrist = np.full((n, 2, 4, 4), np.nan)
+            gt_wrist[:, slot] = res.wrist_pose
+            contacts = {}
+            for name in names:
+                contacts[f"human_{name}"] = res.record.human_contact[name]
+                contacts[f"fingers_{name}"] = res.record.finger_contact[name]
+            for pair, v in res.record.pair_contact.items():
+                contacts["pair_" + pair.replace("|", "__")] = v
+            meshes = {o.name: o.mesh() for o in setup.objects}
+            w.finish(T_world_cam, tracks, meshes, gt=dict(
+                object_poses=res.record.object_poses, contacts=contacts, joint_angles=angles,
+                joint_names=joint_names(spec.hand_side), keypoints=gt_kp, wrist_pose=gt_wrist,
+                success=success, labels=names,
+                meta=dict(contact_finger_order=["thumb", "index", "middle", "ring", "pinky", "palm"],
+                          sim_steps=res.sim_steps, timestep_s=info.model.opt.timestep,
+                          substeps=cfg.substeps, task_object=setup.task_object)))
+    preview = {}
+    if cfg.preview:
+        preview = write_preview(out_dir, preview_rgb, tracks, T_world_cam, K, plan, success, cfg)
+    elapsed = time.perf_counter() - t_start
+    return dict(episode=str(out_dir), task=task, seed=seed, frames=n, fps=fps,
+                seconds=round(n / fps, 3), resolution=[cfg.width, cfg.height],
+                human_success=bool(success["success"]), success_criteria=success["criteria"],
+                objects=names, task_object=setup.task_object, hand_length_m=hand.hand_length_m,
+                sim_steps=res.sim_steps, timings_s=dict(physics=round(t_physics, 2),
+                                                        render_write=round(t_render, 2),
+                                                        total=round(elapsed, 2)),
+                preview=preview)
+
+
+def _render_frame(sim: HumanSim, res, rnd: FrameRenderer, k: int, cfg: SynthConfig,
+                  geom_label: np.ndarray, human: np.ndarray) -> dict:
+    data = sim.restore(res, k)
+    rgb, depth = rnd.rgb_depth(data, "cam_left", depth=True)
+    ids = rnd.geom_ids(data, "cam_left") + 1
+    out = dict(rgb=rgb, depth=depth, human=human[ids], labels=geom_label[ids])
+    if cfg.write_stereo:
+        out["right"], _ = rnd.rgb_depth(data, "cam_right", depth=False)
+    return out
+
+
+def _prompt_point(labels: np.ndarray, label: int) -> list[float] | None:
+    """A pixel well inside the task object's frame-0 mask (max distance to its border)."""
+    mask = (labels == label).astype(np.uint8)
+    if mask.sum() < 4:
+        return None
+    import cv2
+    dist = cv2.distanceTransform(mask, cv2.DIST_L2, 3)
+    v, u = np.unravel_index(int(np.argmax(dist)), dist.shape)
+    return [float(u), float(v)]
+
