@@ -216,6 +216,7 @@ class HumanSim:
         self.d.mocap_pos[:] = res.mocap_pos[k]
         self.d.mocap_quat[:] = res.mocap_quat[k]
         mujoco.mj_kinematics(self.m, self.d)
+        mujoco.mj_camlight(self.m, self.d)  # camera poses are not part of mj_kinematics
         return self.d
 
 
