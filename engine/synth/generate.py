@@ -8,6 +8,7 @@ Everything is a deterministic function of (task, seed, config).
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -82,15 +83,35 @@ def _noisy_tracks(rng, landmarks: np.ndarray, wrist: np.ndarray, noise_m: float,
     return tracks
 
 
-def synthesize(task: str, seed: int, out_dir: str | Path, cfg: SynthConfig | None = None,
-               seconds: float | None = None, progress: Progress | None = None) -> dict:
-    """Generate one episode folder at ``out_dir``; returns a JSON-able summary."""
+@dataclass
+class SimulatedEpisode:
+    """Everything of one episode after physics, before rendering."""
+
+    task: str
+    seed: int
+    spec: object
+    setup: object
+    hand: HandParams
+    plan: object
+    info: object
+    sim: HumanSim
+    res: object
+    success: dict
+    K: np.ndarray
+    T_world_cam: np.ndarray
+    table_top_z: float
+    rng: np.random.Generator
+    n: int
+
+
+def simulate_episode(task: str, seed: int, cfg: SynthConfig | None = None,
+                     seconds: float | None = None) -> SimulatedEpisode:
+    """Sample the scene for (task, seed, cfg) and run the human's physics (no rendering)."""
     cfg = cfg or SynthConfig()
     if task not in TASKS:
         raise SynthError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
     if seconds is not None and not (seconds > 0):
         raise SynthError(f"--seconds must be positive, got {seconds}")
-    t_start = time.perf_counter()
     rng = np.random.default_rng([seed, TASKS.index(task)])
     spec = get_task(task)
     zt = float(rng.uniform(*cfg.table_height_range_m))
@@ -121,11 +142,24 @@ def synthesize(task: str, seed: int, out_dir: str | Path, cfg: SynthConfig | Non
     T_world_cam = head_trajectory(rng, t, hand_path, workspace,
                                   eye_height_m=float(rng.uniform(*cfg.eye_height_range_m)))
     sim = HumanSim(info, plan, T_world_cam, fps, hand.scale)
-    if progress:
-        progress(0, n, "physics")
     res = sim.run(n, spec.contact_pairs)
-    t_physics = time.perf_counter() - t_start
     success = spec.success(setup, res.record)
+    return SimulatedEpisode(task, seed, spec, setup, hand, plan, info, sim, res, success, K,
+                            T_world_cam, zt, rng, n)
+
+
+def synthesize(task: str, seed: int, out_dir: str | Path, cfg: SynthConfig | None = None,
+               seconds: float | None = None, progress: Progress | None = None) -> dict:
+    """Generate one episode folder at ``out_dir``; returns a JSON-able summary."""
+    cfg = cfg or SynthConfig()
+    t_start = time.perf_counter()
+    if progress:
+        progress(0, 1, "physics")
+    e = simulate_episode(task, seed, cfg, seconds)
+    spec, setup, hand, plan, info, sim, res, success = (e.spec, e.setup, e.hand, e.plan, e.info,
+                                                       e.sim, e.res, e.success)
+    K, T_world_cam, zt, rng, n, fps = e.K, e.T_world_cam, e.table_top_z, e.rng, e.n, cfg.fps
+    t_physics = time.perf_counter() - t_start
 
     names = [o.name for o in setup.objects]
     geom_label = np.zeros(info.model.ngeom + 1, np.uint8)  # index geom_id + 1 (−1 → 0)

@@ -1,0 +1,148 @@
+"""The synthetic egocentric world: physics, randomisation, rendering consistency, and the
+written episode (small resolution so the whole file runs in about a minute on 2 cores)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from engine.config import SynthConfig
+from engine.episode import read_episode, validate_episode
+from engine.synth.generate import SynthError, project, simulate_episode, synthesize
+from engine.synth.quality import keypoints_in_mask, object_mask_iou
+from engine.synth.tasks import TASKS, get_task, tilt_of, yaw_of
+
+SMALL = SynthConfig(width=160, height=120, preview_frames=4, preview_video_width=160)
+
+
+@pytest.fixture(scope="module")
+def mustard_episode(tmp_path_factory):
+    out = tmp_path_factory.mktemp("synth") / "mustard_seed0"
+    summary = synthesize("mustard", 0, out, SMALL)
+    return out, summary
+
+
+def test_episode_is_valid_and_complete(mustard_episode):
+    out, summary = mustard_episode
+    assert validate_episode(out) == []
+    ep = read_episode(out)
+    assert ep.num_frames == summary["frames"] == len(ep.camera_poses)
+    assert ep.meta.task == "mustard" and ep.meta.hands == ["right"]
+    assert ep.has_gt and ep.gt_success()["success"] is True
+    assert set(ep.meshes()) == {"mustard", "plate"}
+    assert ep.prompt_point is not None
+    kp = ep.hands.keypoints
+    assert np.all(np.isnan(kp[:, 0])) and np.all(ep.hands.confidence[:, 0] == -1)
+    assert np.all(np.isfinite(kp[:, 1])) and np.all(ep.hands.confidence[:, 1] == 1)
+    # tracking noise ~5 mm RMS against the noise-free landmarks
+    err = np.linalg.norm(kp[:, 1] - ep.gt_keypoints()[:, 1], axis=-1)
+    assert 0.003 < np.sqrt(np.mean(err ** 2)) < 0.008
+    depth = ep.depth(0)
+    assert depth.shape == (120, 160) and 0.2 < np.median(depth[depth > 0]) < 3.0
+    assert (out / "preview" / "contact_sheet.png").stat().st_size > 0
+    assert (out / "preview" / "preview.mp4").stat().st_size > 0
+    ep.close()
+
+
+def test_masks_keypoints_and_meshes_agree_with_the_camera(mustard_episode):
+    """Projection with K and T_world_cam lands on the rendered masks (catches stale or
+    mis-converted camera poses)."""
+    out, _ = mustard_episode
+    ep = read_episode(out)
+    assert keypoints_in_mask(ep, stride=3)["keypoints_in_mask"] > 0.9
+    assert object_mask_iou(ep, stride=6)["object_mask_iou"] > 0.85
+    poses, labels = ep.gt_object_poses(), ep.gt_meta()["labels"]
+    for k in (0, ep.num_frames // 2):
+        lab = ep.gt_object_labels(k)
+        i = labels.index("plate") + 1
+        vs, us = np.nonzero(lab == i)
+        c = poses["plate"][k][:3, 3] + np.array([0, 0, 0.01])
+        uvz = project(ep.camera.K, ep.camera_poses[k], c)
+        assert abs(uvz[0] - us.mean()) < 6 and abs(uvz[1] - vs.mean()) < 6
+    ep.close()
+
+
+def test_objects_move_only_through_contact():
+    e = simulate_episode("mustard", 3, SMALL)
+    T = e.res.record.object_poses["mustard"]
+    touched = np.nonzero(e.res.record.human_contact["mustard"])[0]
+    assert len(touched) > 0
+    first = touched[0]
+    drift = np.linalg.norm(T[:first, :3, 3] - T[0, :3, 3], axis=-1)
+    assert drift.max() < 1e-3
+    m = e.info.model
+    # the only equality constraint is the wrist weld to its mocap target: nothing is welded
+    assert m.neq == 1 and m.body(int(m.eq_obj1id[0])).name == "right_hand"
+    assert m.body(int(m.eq_obj2id[0])).name == "right_target"
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_human_completes_each_task(task):
+    e = simulate_episode(task, 1, SMALL)
+    assert e.success["success"], e.success
+
+
+def test_physics_is_deterministic():
+    a = simulate_episode("hammer", 2, SMALL)
+    b = simulate_episode("hammer", 2, SMALL)
+    np.testing.assert_array_equal(a.res.qpos, b.res.qpos)
+
+
+def test_randomisation_follows_the_paper():
+    zt = 0.72
+    yaws, xys = [], []
+    for seed in range(40):
+        st = get_task("mustard").setup(np.random.default_rng(seed), zt)
+        xys.append(st.objects[0].T_world_obj[:2, 3])
+        yaws.append(yaw_of(st.objects[0].T_world_obj))
+        assert tilt_of(st.objects[0].T_world_obj) < 1e-6
+    xys = np.array(xys)
+    assert np.all(np.ptp(xys, axis=0) <= 0.10 + 1e-9) and np.all(np.ptp(xys, axis=0) > 0.06)
+    assert np.max(np.abs(yaws)) <= np.pi / 6 + 1e-9 and np.ptp(yaws) > 0.6
+    pots = [get_task("flower").setup(np.random.default_rng(s), zt).objects[1].T_world_obj
+            for s in range(40)]
+    assert np.ptp([yaw_of(T) for T in pots]) > 5.0  # any in-plane rotation
+    nails = np.array([get_task("hammer").setup(np.random.default_rng(s), zt).targets["nail_xy"]
+                      for s in range(40)])
+    assert np.all(np.ptp(nails, axis=0) <= 0.10 + 1e-9)
+
+
+def test_hand_size_is_randomised_and_has_21_landmarks():
+    lengths = []
+    for seed in range(3):
+        e = simulate_episode("flower", seed, SMALL, seconds=None)
+        lm = e.res.landmarks[0]
+        assert lm.shape == (21, 3)
+        lengths.append(e.hand.hand_length_m)
+        # wrist -> middle fingertip roughly the hand length (fingertip landmark sits inside)
+        assert 0.8 < np.linalg.norm(lm[12] - lm[0]) / e.hand.hand_length_m < 1.1
+        assert e.res.joint_angles.shape[1] == 20
+    assert all(0.17 <= x <= 0.21 for x in lengths) and np.ptp(lengths) > 0.002
+
+
+def test_seconds_rescales_the_plan_and_rejects_impossible_durations():
+    e = simulate_episode("mustard", 0, SMALL, seconds=9.0)
+    assert e.n == int(round(9.0 * SMALL.fps)) + 1
+    with pytest.raises(SynthError, match="too short"):
+        simulate_episode("mustard", 0, SMALL, seconds=2.0)
+    with pytest.raises(SynthError, match="unknown task"):
+        simulate_episode("juggling", 0, SMALL)
+    with pytest.raises(SynthError, match="positive"):
+        simulate_episode("mustard", 0, SMALL, seconds=-1)
+
+
+def test_cli_synth_then_validate(tmp_path):
+    out = tmp_path / "ep"
+    cmd = [sys.executable, "-m", "engine.cli", "synth", "--task", "drawer", "--seed", "0",
+           "--out", str(out), "synth.width=96", "synth.height=72", "synth.preview=false",
+           "synth.write_stereo=false"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert '"human_success": true' in r.stdout
+    r = subprocess.run([sys.executable, "-m", "engine.cli", "validate", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert not (out / "stereo_right.mp4").exists()
