@@ -49,7 +49,6 @@ class Record:
 class Task:
     name: str = ""
     hand_side: str = "right"
-    natural_duration_s: float = 8.0
     contact_pairs: tuple = ()
 
     def setup(self, rng: np.random.Generator, zt: float) -> TaskSetup:
@@ -186,7 +185,6 @@ class Mustard(Task):
     Randomisation: bottle in a 10×10 cm square, ±30 deg yaw."""
 
     name = "mustard"
-    natural_duration_s = 7.6
 
     def setup(self, rng, zt):
         bottle = O.mustard_bottle(rng)
@@ -231,7 +229,6 @@ class Drawer(Task):
     Randomisation: cube in a 10×10 cm square, ±30 deg yaw."""
 
     name = "drawer"
-    natural_duration_s = 11.8
     open_m = 0.15
 
     def setup(self, rng, zt):
@@ -302,7 +299,6 @@ class Hammer(Task):
     Randomisation: hammer ±5 cm lateral, nail ±5 cm."""
 
     name = "hammer"
-    natural_duration_s = 8.4
     contact_pairs = (("hammer", "nail"),)
 
     def setup(self, rng, zt):
@@ -368,7 +364,6 @@ class Flower(Task):
     Randomisation: bottle in a 10×10 cm square, ±30 deg yaw; pot ±5 cm, any rotation."""
 
     name = "flower"
-    natural_duration_s = 7.6
 
     def setup(self, rng, zt):
         b = O.water_bottle(rng)
