@@ -30,23 +30,9 @@ POSTURES: dict[str, np.ndarray] = {
                      (0.0, -0.05, 0.05, 0.05), (-0.08, -0.05, 0.05, 0.05), (-0.15, -0.05, 0.05, 0.05)),
     # power (cylindrical) wrap: targets beyond contact
     "wrap": _posture((0.85, 0.85, 0.6, 0.7), (0.0, 1.35, 1.55, 1.1)),
-    # grasp from above: open with the thumb spread, then fingers and thumb close down
-    "top_open": _posture((-0.25, -0.30, 0.0, 0.0), (0.08, 0.0, 0.1, 0.05), (0.0, 0.0, 0.1, 0.05),
-                         (-0.08, 0.0, 0.1, 0.05), (-0.15, 0.0, 0.1, 0.05)),
-    "top_wrap": _posture((1.15, 0.35, 0.5, 0.5), (0.0, 1.35, 1.1, 0.7)),
-    # C-shaped pre-shape for side grasps: fingers hooked, thumb spread radially
-    "cup": _posture((-0.30, -0.35, 0.0, 0.0), (0.05, 0.7, 0.9, 0.5), (0.0, 0.7, 0.9, 0.5),
-                    (-0.05, 0.7, 0.9, 0.5), (-0.1, 0.7, 0.9, 0.5)),
-    # thumb closed first, fingers pre-curled: the thumb/thenar block the object's escape
-    "wrap_thumb_first": _posture((0.9, 0.8, 0.3, 0.3), (0.0, 0.7, 0.9, 0.5)),
     # hook: MCP nearly straight, PIP/DIP curled
     "hook": _posture((0.25, 0.0, 0.1, 0.1), (0.0, 0.35, 1.7, 1.2)),
     "unhook": _posture((0.25, 0.0, 0.1, 0.1), (0.0, 0.35, 0.7, 0.4)),
-    # precision grasp from above: thumb opposes index + middle, ring/pinky tucked
-    "pinch_open": _posture((1.0, 0.6, 0.0, 0.0), (0.05, 0.35, 0.25, 0.15), (0.0, 0.35, 0.25, 0.15),
-                           (-0.05, 0.9, 1.0, 0.6), (-0.1, 0.9, 1.0, 0.6)),
-    "pinch": _posture((1.0, 1.0, 0.5, 0.6), (0.05, 1.2, 0.9, 0.5), (0.0, 1.2, 0.9, 0.5),
-                      (-0.05, 1.1, 1.2, 0.7), (-0.1, 1.1, 1.2, 0.7)),
 }
 
 

@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from engine.synth.hand import FOREARM_LENGTH_M, UPPERARM_LENGTH_M
 from engine.synth.plan import WristPlan
@@ -219,6 +218,3 @@ class HumanSim:
         mujoco.mj_camlight(self.m, self.d)  # camera poses are not part of mj_kinematics
         return self.d
 
-
-def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
-    return float(Rotation.from_matrix(Ra.T @ Rb).magnitude())

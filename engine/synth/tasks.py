@@ -166,10 +166,6 @@ def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(axis / n * np.arctan2(n, a.dot(b))).as_matrix()
 
 
-def _lin(a, b, w):
-    return (1 - w) * np.asarray(a) + w * np.asarray(b)
-
-
 def yaw_of(T: np.ndarray) -> float:
     return float(np.arctan2(T[1, 0], T[0, 0]))
 
@@ -383,13 +379,13 @@ class Flower(Task):
         # carry the bottle to the right of the pot, 20 cm up, then tilt its top toward the pot
         hold_xy = t["pot_xy"] + np.array([0.17, -0.06])
         w_hold = w_up + np.append(hold_xy - t["bottle_xy"], 0.0) + 0.05 * UP
-        center = w_hold + R @ np.array([0.092 * s, 0.004 * s, -(0.0155 * s + t["radius"] - 0.003)])
-        center_mid = center + (0.05 - 0.07) * UP * 0  # grasp point on the bottle axis
+        # the grasp point on the bottle axis, held at a fixed offset from the wrist
+        center = w_hold - power_grasp(np.zeros(3), R, t["radius"], s)
         aim = np.append(t["pot_xy"] - hold_xy, 0.0)
         aim /= np.linalg.norm(aim)
         aim = aim * np.cos(np.radians(12)) - UP * np.sin(np.radians(12))
         Rd = rotation_between(UP, aim)
-        w_aim, R_aim = transform_about(Rd, center_mid, w_hold, R)
+        w_aim, R_aim = transform_about(Rd, center, w_hold, R)
         wr = POSTURES["wrap"]
         kf += [Keyframe(5.2, w_hold, R, wr, "carry"),
                Keyframe(6.4, w_aim, R_aim, wr, "aim"),
