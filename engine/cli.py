@@ -1,4 +1,4 @@
-"""The ``egoengine`` command line: ``synth``, ``validate``, ``config show``.
+"""The ``egoengine`` command line: ``synth``, ``validate``, ``config show``, ``store info|gc``.
 
 Exit codes: 0 success, 1 the work itself failed (invalid episode, synthesis error),
 2 bad usage (arguments, config). Every user error is one line on stderr.
@@ -79,6 +79,22 @@ def build_parser() -> argparse.ArgumentParser:
     p = config_sub.add_parser("show", help="print the resolved configuration as YAML")
     _add_config_args(p)
     p.set_defaults(func=cmd_config_show)
+
+    p = sub.add_parser("store", help="inspect or clean a dataset store")
+    store_sub = p.add_subparsers(dest="store_command", metavar="ACTION", required=True)
+    p = store_sub.add_parser("info", help="list the committed episodes of a store",
+                             description="List the committed episodes of a dataset store.")
+    p.add_argument("store", metavar="STORE", help="dataset store folder")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=cmd_store_info)
+    p = store_sub.add_parser("gc", help="delete uncommitted and replaced write attempts",
+                             description="Delete write attempts that no commit references "
+                             "and that are older than the grace period.")
+    p.add_argument("store", metavar="STORE", help="dataset store folder")
+    p.add_argument("--grace-s", type=float, default=3600.0, metavar="S",
+                   help="spare attempts younger than S seconds (in-flight writers; "
+                   "default 3600)")
+    p.set_defaults(func=cmd_store_gc)
     return parser
 
 
@@ -226,6 +242,57 @@ def cmd_config_show(args: argparse.Namespace) -> int:
     cfg: EngineConfig = load_config(args.config, args.overrides)
     sys.stdout.write(yaml.safe_dump(dump_config(cfg), sort_keys=False,
                                     default_flow_style=None))
+    return EXIT_OK
+
+
+# ------------------------------------------------------------------------------ store
+def _open_store(path: str, *, read_only: bool) -> Any:
+    """The :class:`DatasetStore` at ``path``, or ``None`` after printing one error line."""
+    from engine.store.store import DatasetStore, StoreError
+
+    try:
+        return DatasetStore(path, read_only=read_only)
+    except StoreError as e:
+        print(f"egoengine store: error: {e}", file=sys.stderr)
+        return None
+
+
+def _format_sr(sr: float | None) -> str:
+    return "-" if sr is None else f"{sr:.2f}"
+
+
+def cmd_store_info(args: argparse.Namespace) -> int:
+    """``egoengine store info STORE [--json]``: the committed episodes."""
+    store = _open_store(args.store, read_only=True)
+    if store is None:
+        return EXIT_FAILED
+    info = store.info()
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return EXIT_OK
+    print(f"{info['root']}: {info['format']} v{info['version']}, "
+          f"{info['num_episodes']} episodes, {info['num_frames']} frames")
+    if info["episodes"]:
+        header = ("id", "source", "task", "frames", "fps", "sr", "committed_at")
+        rows = [(e["id"], e["source"], e["task"], str(e["frames"]), f"{e['fps']:g}",
+                 _format_sr(e["sr"]), e["committed_at"]) for e in info["episodes"]]
+        widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
+        for row in [header, *rows]:
+            print("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip())
+    return EXIT_OK
+
+
+def cmd_store_gc(args: argparse.Namespace) -> int:
+    """``egoengine store gc STORE [--grace-s S]``: delete garbage attempts."""
+    if not (math.isfinite(args.grace_s) and args.grace_s >= 0):
+        raise UsageError(f"--grace-s must be a number of seconds >= 0, got {args.grace_s}")
+    store = _open_store(args.store, read_only=False)
+    if store is None:
+        return EXIT_FAILED
+    deleted = store.gc(grace_s=args.grace_s)
+    for item in deleted:
+        print(f"deleted attempt {item}")
+    print(f"{args.store}: deleted {len(deleted)} attempt(s)")
     return EXIT_OK
 
 

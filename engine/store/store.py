@@ -395,12 +395,14 @@ class DatasetStore:
     def __init__(self, root: str | os.PathLike[str], *, create: bool = False,
                  read_only: bool = False, rgb_frames_per_chunk: int = 1) -> None:
         self.root = Path(root)
+        if create and read_only:
+            raise ValueError("create=True and read_only=True exclude each other")
         if rgb_frames_per_chunk < 1:
             raise ValueError(f"rgb_frames_per_chunk: must be >= 1, got {rgb_frames_per_chunk}")
         self.rgb_frames_per_chunk = int(rgb_frames_per_chunk)
         self.read_only = read_only
         self._files = _LocalFiles(self.root)
-        self._open_or_create(create and not read_only)
+        self._open_or_create(create)
         self._zstore = LocalStore(self.root, read_only=read_only)
 
     def __repr__(self) -> str:
@@ -426,7 +428,8 @@ class DatasetStore:
                                      "exist)")
                 raise StoreError(f"{root}: not a dataset store (no {STORE_FILE})")
             root.mkdir(parents=True, exist_ok=True)
-            if self._files.list_names(""):
+            # temp files of a concurrent creator's store.json do not count as content
+            if [n for n in self._files.list_names("") if not is_temp_name(n)]:
                 raw = self._files.read_bytes(STORE_FILE)  # another creator may have won
                 if raw is None:
                     raise StoreError(f"{root}: not empty and not a dataset store (no "
