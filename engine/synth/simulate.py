@@ -111,8 +111,12 @@ class HumanSim:
         side = 1.0 if self.info.hand["prefix"].startswith("right") else -1.0
         shoulder = Tc[:3, 3] + side * 0.19 * right - 0.03 * fwd + np.array([0, 0, -0.26])
         wrist = d.xpos[self.root_body].copy()
-        elbow = arm_ik(shoulder, wrist, UPPERARM_LENGTH_M * self.s, FOREARM_LENGTH_M * self.s,
-                       pole=side * right + np.array([0, 0, -1.2]))
+        upper, fore = UPPERARM_LENGTH_M * self.s, FOREARM_LENGTH_M * self.s
+        reach = wrist - shoulder
+        dist = float(np.linalg.norm(reach))
+        if dist > 0.97 * (upper + fore):  # the person leans: the shoulder follows the hand
+            shoulder = wrist - reach / dist * 0.97 * (upper + fore)
+        elbow = arm_ik(shoulder, wrist, upper, fore, pole=side * right + np.array([0, 0, -1.2]))
         d.mocap_pos[self.mocap_fore], d.mocap_quat[self.mocap_fore] = _capsule_pose(wrist, elbow)
         d.mocap_pos[self.mocap_upper], d.mocap_quat[self.mocap_upper] = _capsule_pose(elbow, shoulder)
 
