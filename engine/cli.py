@@ -1,8 +1,10 @@
-"""The ``egoengine`` command line: ``synth``, ``validate``, ``config show``, ``store info|gc``.
+"""The ``egoengine`` command line: ``synth``, ``validate``, ``config show``, ``store info|gc``,
+``convert``.
 
-Exit codes: 0 success, 1 the work itself failed (invalid episode, synthesis error),
-2 bad usage (arguments, config). Every user error is one line on stderr.
-Heavy modules (the synthetic world, the episode format) are imported inside the commands.
+Exit codes: 0 success, 1 the work itself failed (invalid episode, synthesis error, an episode
+that did not convert), 2 bad usage (arguments, config). Every user error is one line on stderr.
+Heavy modules (the synthetic world, the episode format, Prefect and the flows) are imported
+inside the commands, so ``engine`` itself never imports Prefect.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 import tempfile
 from collections.abc import Sequence
@@ -95,6 +98,24 @@ def build_parser() -> argparse.ArgumentParser:
                    help="spare attempts younger than S seconds (in-flight writers; "
                    "default 3600)")
     p.set_defaults(func=cmd_store_gc)
+
+    p = sub.add_parser(
+        "convert", help="convert episode folders into robot demonstrations (Prefect flow)",
+        usage="egoengine convert PATH [PATH ...] --store STORE [--config FILE] "
+              "[--retries N] [--json] [key=value ...]",
+        description="Run the convert flow on episode folders. Every stage is cached in "
+        "STORE: a re-run recomputes nothing that finished; a bad folder fails alone. "
+        "Runs in Prefect's ephemeral mode unless PREFECT_API_URL names a server.")
+    p.add_argument("items", nargs="+", metavar="PATH",
+                   help="episode folders (items of the form key=value are config overrides)")
+    p.add_argument("--store", required=True, metavar="STORE",
+                   help="dataset store folder (created when missing or empty); stage "
+                   "artifacts and Prefect's result records are kept inside it")
+    p.add_argument("--config", metavar="FILE", help="YAML preset (default: built-in defaults)")
+    p.add_argument("--retries", type=int, default=1, metavar="N",
+                   help="retries per stage after a transient error (default 1)")
+    p.add_argument("--json", action="store_true", help="print the result table as JSON")
+    p.set_defaults(func=cmd_convert, overrides=[])
     return parser
 
 
@@ -131,16 +152,17 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 # ------------------------------------------------------------------------------ synth
-def check_output_folder(out: Path) -> None:
-    """Raise :class:`UsageError` unless ``out`` can be written: creates its parent folder
-    and a temporary file there (removed again). ``out`` itself is not created."""
+def check_output_folder(out: Path, flag: str = "--out") -> None:
+    """Raise :class:`UsageError` unless ``out`` (given as option ``flag``) can be written:
+    creates its parent folder and a temporary file there (removed again). ``out`` itself is
+    not created."""
     if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} exists and is not a folder")
+        raise UsageError(f"{flag} {out} exists and is not a folder")
     parent = out.absolute().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise UsageError(f"cannot create the parent folder of --out {out}: "
+        raise UsageError(f"cannot create the parent folder of {flag} {out}: "
                          f"{e.strerror or e}") from None
     for folder in [parent, *([out] if out.is_dir() else [])]:
         try:
@@ -273,13 +295,17 @@ def cmd_store_info(args: argparse.Namespace) -> int:
     print(f"{info['root']}: {info['format']} v{info['version']}, "
           f"{info['num_episodes']} episodes, {info['num_frames']} frames")
     if info["episodes"]:
-        header = ("id", "source", "task", "frames", "fps", "sr", "committed_at")
-        rows = [(e["id"], e["source"], e["task"], str(e["frames"]), f"{e['fps']:g}",
-                 _format_sr(e["sr"]), e["committed_at"]) for e in info["episodes"]]
-        widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
-        for row in [header, *rows]:
-            print("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip())
+        _print_table(("id", "source", "task", "frames", "fps", "sr", "committed_at"),
+                     [(e["id"], e["source"], e["task"], str(e["frames"]), f"{e['fps']:g}",
+                       _format_sr(e["sr"]), e["committed_at"]) for e in info["episodes"]])
     return EXIT_OK
+
+
+def _print_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> None:
+    """Left-aligned columns separated by two spaces, on stdout."""
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
+    for row in [header, *rows]:
+        print("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip())
 
 
 def cmd_store_gc(args: argparse.Namespace) -> int:
@@ -294,6 +320,71 @@ def cmd_store_gc(args: argparse.Namespace) -> int:
         print(f"deleted attempt {item}")
     print(f"{args.store}: deleted {len(deleted)} attempt(s)")
     return EXIT_OK
+
+
+
+# ---------------------------------------------------------------------------- convert
+_OVERRIDE_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z0-9_]+)*=")
+
+
+def split_paths_and_overrides(items: Sequence[str]) -> tuple[list[str], list[str]]:
+    """``(paths, overrides)``: an item is an override when it reads ``dotted.key=value``
+    and is not an existing path."""
+    paths: list[str] = []
+    overrides: list[str] = []
+    for item in items:
+        is_override = _OVERRIDE_RE.match(item) is not None and not os.path.exists(item)
+        (overrides if is_override else paths).append(item)
+    return paths, overrides
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    """``egoengine convert PATH... --store STORE``: checks, then the flow, then the table."""
+    if args.retries < 0:
+        raise UsageError(f"--retries must be >= 0, got {args.retries}")
+    paths, overrides = split_paths_and_overrides([*args.items, *args.overrides])
+    if not paths:
+        raise UsageError("no episode folder given")
+    load_config(args.config, overrides)  # ConfigError -> exit 2 before anything runs
+    for path in paths:
+        if not Path(path).is_dir():
+            what = "does not exist" if not Path(path).exists() else "is not a folder"
+            raise UsageError(f"episode folder {path} {what}")
+    store = Path(args.store)
+    check_output_folder(store, "--store")
+    from engine.store.store import DatasetStore, StoreError
+
+    try:
+        DatasetStore(store, create=True)
+    except StoreError as e:
+        raise UsageError(f"--store: {e}") from None
+
+    try:
+        from flows.convert import ConvertParams, convert  # Prefect loads only here
+    except ImportError as e:
+        print(f"egoengine convert: error: the convert flow is not available: {e}",
+              file=sys.stderr)
+        return EXIT_FAILED
+
+    params = ConvertParams(videos=paths, store=str(store), config=args.config,
+                           overrides=overrides, retries=args.retries)
+    state = convert(params, return_state=True)
+    rows = state.result(raise_on_failure=False)
+    if not isinstance(rows, list):
+        print(f"egoengine convert: error: the flow failed: {state.message or rows}",
+              file=sys.stderr)
+        return EXIT_FAILED
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        _print_table(("episode", "status", "stages", "error"),
+                     [(r["episode"], r["status"],
+                       ", ".join(f"{k}={v}" for k, v in r["stages"].items()),
+                       r["error"] or "") for r in rows])
+    failed = [r for r in rows if r["status"] == "failed"]
+    for r in failed:
+        print(f"egoengine convert: {r['path']}: {r['error']}", file=sys.stderr)
+    return EXIT_FAILED if failed else EXIT_OK
 
 
 if __name__ == "__main__":

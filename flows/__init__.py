@@ -1,1 +1,6 @@
-"""Prefect flows (thin wrappers around engine stages). They arrive with the orchestration issue; the pure library is engine/."""
+"""Prefect flows: short, and read like the pipeline diagram. ``convert`` turns episode
+folders into robot demonstrations (see flows/convert.py for the DAG and what is wired)."""
+
+from .convert import CHAIN, ConvertParams, convert
+
+__all__ = ["CHAIN", "ConvertParams", "convert"]

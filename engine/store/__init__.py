@@ -1,7 +1,8 @@
-"""The dataset store (Zarr v3) and content hashing.
+"""The dataset store (Zarr v3), stage artifacts and content hashing.
 
-``engine.store.hashing`` (numpy only) is imported eagerly; the store classes (zarr) and
-``StoreFrameDataset`` (torch) load on first access. See docs/formats.md ("Dataset store").
+``engine.store.hashing`` (numpy only) is imported eagerly; ``ArtifactStore``, the store
+classes (zarr) and ``StoreFrameDataset`` (torch) load on first access. See docs/formats.md
+("Stage artifacts", "Dataset store").
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from .hashing import (canonical_json, hash_array, hash_bytes, hash_file, hash_js
                       stage_key, to_jsonable)
 
 _LAZY = {
+    "ArtifactStore": "artifacts",
     "DatasetStore": "store", "EpisodeInfo": "store", "EpisodeNotFoundError": "store",
     "EpisodeReader": "store", "StoreError": "store", "FrameIndex": "frame_index",
     "StoreFrameDataset": "torch_dataset",

@@ -1,0 +1,15 @@
+"""The per-video pipeline as pure stages (no Prefect): ``Stage``, ``run_stage`` and the
+stages themselves. Orchestration (retries, fan-out, the UI) lives in ``tasks/`` and
+``flows/``; see docs/formats.md ("Stage artifacts").
+
+Stages, in DAG order (wired ones are importable here)::
+
+    ingest ──► twin ──► retarget ──► solve ──► render/blend ──► commit
+"""
+
+from .ingest import INGEST, ingest
+from .stage import (Manifest, Stage, StageContext, StageInput, StageInputError, config_section,
+                    input_hash, run_stage, stage_cache_key)
+
+__all__ = ["INGEST", "Manifest", "Stage", "StageContext", "StageInput", "StageInputError",
+           "config_section", "ingest", "input_hash", "run_stage", "stage_cache_key"]

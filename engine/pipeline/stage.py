@@ -1,0 +1,163 @@
+"""A pipeline stage: a pure function of (its inputs' hashes, its config section, its code
+version), run at most once per cache key and committed as an artifact.
+
+The key, in one line (``engine.store.hashing.stage_key``)::
+
+    key = stage_key(stage.name, stage.version, {input name: input hash}, config section dump)
+
+An input is either
+
+- an upstream stage's **manifest** (a dict): its hash is its ``key`` — the key determines the
+  artifact, so hashing the artifact's bytes again would add nothing; or
+- a **source folder** given by path (``str`` / ``os.PathLike``, e.g. an episode folder): its
+  hash is ``hash_tree(folder, ignore=("preview", "gt"))``, content only, so the same bytes at
+  another path give the same key and changed bytes a new one.
+
+The config part is ``dump_config(cfg.<config_section>)`` (``{}`` for a stage without one), so
+changing one section recomputes only the stages that read it.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel
+
+from engine.config import EngineConfig, dump_config
+from engine.store.artifacts import ArtifactStore
+from engine.store.hashing import DEFAULT_TREE_IGNORE, hash_json, hash_tree, stage_key
+
+__all__ = ["Manifest", "Stage", "StageContext", "StageInput", "StageInputError",
+           "config_section", "input_hash", "run_stage", "stage_cache_key"]
+
+#: A committed artifact's manifest (see ``engine.store.artifacts``).
+Manifest = dict[str, Any]
+#: What a stage input may be: an upstream manifest, or a source folder's path.
+StageInput = Mapping[str, Any] | str | os.PathLike[str]
+
+_NAME_RE = re.compile(r"[a-z][a-z0-9_]{0,63}")
+
+
+class StageInputError(Exception):
+    """An input a stage cannot use (missing folder, wrong input names): retrying the same
+    inputs cannot succeed."""
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One pipeline stage.
+
+    ``run(ctx)`` writes its files into ``ctx.out_dir`` and returns a small JSON-able summary;
+    ``version`` is bumped by hand whenever the code changes what the stage writes;
+    ``config_section`` names the :class:`EngineConfig` field it reads (``None``: none);
+    ``inputs`` names the inputs it takes; ``permanent_errors`` are exception types that
+    retrying cannot fix (the orchestrator does not retry them).
+    """
+
+    name: str
+    version: str
+    run: Callable[[StageContext], Mapping[str, Any]]
+    config_section: str | None = None
+    inputs: tuple[str, ...] = ()
+    permanent_errors: tuple[type[BaseException], ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        if not _NAME_RE.fullmatch(self.name):
+            raise ValueError(f"stage name {self.name!r}: expected a-z, 0-9, _ "
+                             "(starting with a letter)")
+        if not isinstance(self.version, str) or not self.version:
+            raise ValueError(f"stage {self.name}: version must be a non-empty string")
+        if self.config_section is not None \
+                and self.config_section not in EngineConfig.model_fields:
+            raise ValueError(f"stage {self.name}: config section {self.config_section!r} "
+                             f"is not a section of EngineConfig "
+                             f"({', '.join(EngineConfig.model_fields)})")
+
+
+@dataclass(frozen=True)
+class StageContext:
+    """What a running stage sees: its inputs, its config section and its output folder."""
+
+    stage: Stage
+    key: str
+    inputs: Mapping[str, StageInput]
+    input_hashes: Mapping[str, str]
+    config: BaseModel | None
+    out_dir: Path
+    artifacts: ArtifactStore
+
+    def input_dir(self, name: str) -> Path:
+        """Folder of input ``name``: the source folder, or the upstream artifact's folder."""
+        value = self.inputs[name]
+        if isinstance(value, Mapping):
+            return self.artifacts.dir_of(value)
+        return Path(value)
+
+    def manifest(self, name: str) -> Manifest:
+        """Manifest of the upstream input ``name``."""
+        value = self.inputs[name]
+        if not isinstance(value, Mapping):
+            raise StageInputError(f"stage {self.stage.name}: input {name!r} is a source "
+                                  "folder, not an upstream artifact")
+        return dict(value)
+
+
+def input_hash(name: str, value: StageInput) -> str:
+    """The hash input ``name`` contributes to a key (see the module docstring)."""
+    if isinstance(value, Mapping):
+        key = value.get("key")
+        if not isinstance(key, str) or not key:
+            raise StageInputError(f"input {name!r}: not a stage manifest (no 'key')")
+        return key
+    folder = Path(value)
+    if not folder.is_dir():
+        what = "does not exist" if not folder.exists() else "is not a folder"
+        raise StageInputError(f"input {name!r}: {folder} {what}")
+    return hash_tree(folder, ignore=DEFAULT_TREE_IGNORE)
+
+
+def config_section(stage: Stage, cfg: EngineConfig) -> BaseModel | None:
+    """The config section model ``stage`` reads, or ``None``."""
+    return None if stage.config_section is None else getattr(cfg, stage.config_section)
+
+
+def stage_cache_key(stage: Stage, inputs: Mapping[str, StageInput],
+                    cfg: EngineConfig) -> tuple[str, dict[str, str]]:
+    """``(key, {input name: hash})`` of running ``stage`` on ``inputs`` with ``cfg``.
+    Raises :class:`StageInputError` when the inputs do not match ``stage.inputs``."""
+    given, wanted = set(inputs), set(stage.inputs)
+    if given != wanted:
+        missing, extra = sorted(wanted - given), sorted(given - wanted)
+        raise StageInputError(f"stage {stage.name}: expected inputs {sorted(wanted)}, "
+                              f"missing {missing}, unexpected {extra}")
+    hashes = {name: input_hash(name, inputs[name]) for name in stage.inputs}
+    section = config_section(stage, cfg)
+    config = dump_config(section) if section is not None else {}
+    return stage_key(stage.name, stage.version, hashes, config), hashes
+
+
+def run_stage(stage: Stage, inputs: Mapping[str, StageInput], cfg: EngineConfig,
+              artifacts: ArtifactStore) -> tuple[Manifest, bool]:
+    """Run ``stage`` unless its artifact exists: ``(manifest, cached)``.
+
+    On a cache miss the stage writes into a temp folder that is committed only when
+    ``stage.run`` returns; an exception leaves nothing behind and propagates.
+    """
+    key, hashes = stage_cache_key(stage, inputs, cfg)
+    found = artifacts.lookup(stage.name, key)
+    if found is not None:
+        return found, True
+    section = config_section(stage, cfg)
+    config_digest = hash_json(dump_config(section) if section is not None else {})
+    with artifacts.open_dir(stage.name, key, stage_version=stage.version, inputs=hashes,
+                            config_hash=config_digest) as out:
+        ctx = StageContext(stage=stage, key=key, inputs=dict(inputs), input_hashes=hashes,
+                           config=section, out_dir=out.path, artifacts=artifacts)
+        out.summary = dict(stage.run(ctx))
+    assert out.manifest is not None
+    return out.manifest, False

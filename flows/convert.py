@@ -1,0 +1,151 @@
+"""The convert flow: egocentric episode folders -> robot demonstrations, one chain per video.
+
+The per-video DAG (``*``: not wired yet; each lands as one line in ``CHAIN``)::
+
+    ingest ──► twin* ──► retarget* ──► solve* ──► render/blend* ──► commit*
+    (check)    (depth,   (mink IK)     (chunked   (inpaint,         (into the
+               masks,                  Replay→MPC robot render,     dataset
+               poses)                  →RL)       blend)            store)
+
+Every stage is a cached task (``tasks/``): re-running on the same videos recomputes nothing
+that finished, a bad video fails alone, and the flow returns one row per episode (also
+published as the table artifact ``convert-episodes``, with a progress artifact
+``convert-progress`` updated as episodes finish). The flow run ends Failed when any episode
+failed, so it can be retried from the UI; only unfinished stages run again.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from prefect import Task, flow, get_run_logger
+from prefect.artifacts import (create_progress_artifact, create_table_artifact,
+                               update_progress_artifact)
+from prefect.futures import PrefectFuture, as_completed
+from prefect.states import Failed, State
+from pydantic import BaseModel, Field
+
+from engine.config import EngineConfig, load_config
+from engine.pipeline import Manifest
+from engine.store.store import DatasetStore
+from tasks.ingest import ingest
+from tasks.stages import for_store, stage_of
+
+__all__ = ["CHAIN", "ConvertParams", "convert", "episode_row", "submit_chain"]
+
+#: The per-video stage chain, in DAG order. A stage reads the outputs its engine Stage names
+#: in ``inputs`` ("episode" is the episode folder itself).
+CHAIN: list[Task[..., Manifest]] = [
+    ingest,  # validate the folder, record id/task/frames/content hash
+    # twin,      depth, masks, object 6D poses, alignment       (engine/twin)
+    # retarget,  human -> robot reference trajectory, mink IK   (engine/retarget)
+    # solve,     chunked Replay -> MPC -> RL on rollouts        (engine/solve)
+    # render,    human removal + robot render + blend           (engine/visual)
+    # commit,    write the episode into the dataset store       (engine/store)
+]
+
+
+class ConvertParams(BaseModel):
+    """Parameters of :func:`convert` (the Prefect UI shows them as a form)."""
+
+    videos: list[str] = Field(min_length=1, description="episode folders to convert")
+    store: str = Field(description="dataset store folder (artifacts are kept beside it)")
+    config: str | None = Field(default=None, description="YAML preset (default: built-in)")
+    overrides: list[str] = Field(default_factory=list,
+                                 description="dotted key=value overrides, e.g. synth.fps=15")
+    retries: int = Field(default=1, ge=0, description="retries per stage (transient errors)")
+    retry_delay_s: float = Field(default=10.0, ge=0, description="seconds between retries")
+
+
+def submit_chain(chain: list[Task[..., Manifest]], episode: str, cfg: EngineConfig,
+                 store: str) -> dict[str, PrefectFuture[Manifest]]:
+    """Submit every stage of one video; each waits for the upstream outputs it reads."""
+    outputs: dict[str, Any] = {"episode": episode}
+    futures: dict[str, PrefectFuture[Manifest]] = {}
+    for stage_task in chain:
+        stage = stage_of(stage_task)
+        inputs = {name: outputs[name] for name in stage.inputs}
+        futures[stage.name] = outputs[stage.name] = stage_task.submit(
+            inputs, cfg, store, label=Path(episode).name)
+    return futures
+
+
+@flow(name="convert")
+def convert(params: ConvertParams) -> list[dict[str, Any]] | State[Any]:
+    """Run the stage chain on every video (fanned out); returns one row per episode."""
+    logger = get_run_logger()
+    cfg = load_config(params.config, params.overrides)
+    store = str(Path(params.store).resolve())
+    DatasetStore(store, create=True)  # an existing dataset store or a new, empty one
+    chain = [for_store(t, store, retries=params.retries, retry_delay_s=params.retry_delay_s)
+             for t in CHAIN]
+    videos = [str(Path(v).resolve()) for v in params.videos]
+    runs = [submit_chain(chain, video, cfg, store) for video in videos]
+
+    n = len(videos)
+    progress = create_progress_artifact(0.0, key="convert-progress",
+                                        description=f"0/{n} episodes finished")
+    last = {list(futures.values())[-1]: i for i, futures in enumerate(runs)}
+    rows: list[dict[str, Any] | None] = [None] * n
+    for done, future in enumerate(as_completed(list(last)), start=1):
+        i = last[future]
+        row = rows[i] = episode_row(videos[i], runs[i])
+        logger.info("[%d/%d] %s: %s%s", done, n, row["episode"], row["status"],
+                    f" ({row['error']})" if row["error"] else "")
+        update_progress_artifact(progress, 100.0 * done / n,
+                                 description=f"{done}/{n} episodes finished")
+    table = [r for r in rows if r is not None]
+    create_table_artifact(
+        [{"episode": r["episode"], "status": r["status"], "stages": _stages_text(r),
+          "error": r["error"] or "", "path": r["path"]} for r in table],
+        key="convert-episodes", description=f"convert: {n} episodes")
+    failed = [r["episode"] for r in table if r["status"] == "failed"]
+    if failed:
+        return Failed(message=f"{len(failed)} of {n} episodes failed: {', '.join(failed)}",
+                      data=table)
+    return table
+
+
+def episode_row(video: str, futures: dict[str, PrefectFuture[Manifest]]) -> dict[str, Any]:
+    """One result row: episode, path, status ("ok" / "cached" / "failed"), the first error,
+    each stage's final Prefect state name and each committed stage's key."""
+    stages: dict[str, str] = {}
+    keys: dict[str, str] = {}
+    error: str | None = None
+    episode = Path(video).name
+    for name, future in futures.items():
+        future.wait()
+        state = future.state
+        stages[name] = state.name or state.type.value
+        if state.is_completed():
+            manifest = future.result()
+            keys[name] = manifest["key"]
+            if name == "ingest":
+                episode = manifest["summary"]["id"]
+        elif error is None:
+            error = f"{name}: {_failure_text(state)}"
+    if error is not None:
+        status = "failed"
+    elif all(s == "Cached" for s in stages.values()):
+        status = "cached"
+    else:
+        status = "ok"
+    return {"episode": episode, "path": video, "status": status, "error": error,
+            "stages": stages, "keys": keys}
+
+
+def _failure_text(state: State[Any]) -> str:
+    """The exception of a failed state as one line ``Type: message``, else the state's
+    message (a multi-line message, e.g. one line per episode problem, is joined by "; ")."""
+    exc = state.result(raise_on_failure=False)
+    if isinstance(exc, BaseException):
+        text = f"{type(exc).__name__}: {exc}"
+    else:
+        text = state.message or state.name or "did not finish"
+    first, *rest = [line.strip() for line in text.splitlines() if line.strip()] or [text]
+    return " ".join([first, "; ".join(rest)]) if rest else first
+
+
+def _stages_text(row: dict[str, Any]) -> str:
+    return ", ".join(f"{name}={state}" for name, state in row["stages"].items())

@@ -1,0 +1,212 @@
+"""The convert flow in Prefect's ephemeral mode (tests/conftest.py points PREFECT_HOME at a
+temp folder): a re-run is Cached, keys follow content not paths, a bad folder fails alone,
+artifacts are committed manifest-last, and the ``egoengine convert`` command.
+
+Two tiny synthetic episodes are made once per module; each test works on copies.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from prefect import flow
+
+from engine.cli import main
+from engine.config import EngineConfig, SynthConfig
+from engine.episode import VideoWriter, read_video, validate_episode
+from engine.pipeline import Stage, StageContext
+from engine.store.artifacts import MANIFEST, ArtifactStore
+from engine.store.hashing import hash_file
+from flows.convert import ConvertParams, convert, episode_row, submit_chain
+from tasks.ingest import ingest
+from tasks.stages import for_store, stage_task
+
+# Prefect's server imports fastapi, which warns about an opentelemetry rename: not ours.
+pytestmark = pytest.mark.filterwarnings("ignore:The opentelemetry._logs module:DeprecationWarning")
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = SynthConfig(width=96, height=72, preview=False, write_stereo=False)
+
+
+@pytest.fixture(scope="module")
+def sources(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Two synthetic episode folders, made once (about 10 s)."""
+    from engine.synth.generate import synthesize
+
+    root = tmp_path_factory.mktemp("episodes")
+    out = {"mustard": root / "mustard", "hammer": root / "hammer"}
+    synthesize("mustard", 0, out["mustard"], TINY, seconds=5.7)
+    synthesize("hammer", 1, out["hammer"], TINY)
+    return out
+
+
+def copy(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def run(videos: list[Path], store: Path, *overrides: str) -> tuple[Any, dict[str, dict]]:
+    """Run the flow; ``(final state, {folder name: row})``."""
+    params = ConvertParams(videos=[str(v) for v in videos], store=str(store),
+                           overrides=list(overrides), retries=0)
+    state = convert(params, return_state=True)
+    rows = state.result(raise_on_failure=False)
+    assert isinstance(rows, list), rows
+    return state, {Path(r["path"]).name: r for r in rows}
+
+
+def test_rerun_is_cached(sources: dict[str, Path], tmp_path: Path) -> None:
+    a, b = copy(sources["mustard"], tmp_path / "a"), copy(sources["hammer"], tmp_path / "b")
+    store = tmp_path / "store"
+    state, rows = run([a, b], store)
+    assert state.is_completed()
+    assert [rows[n]["status"] for n in "ab"] == ["ok", "ok"]
+    assert [rows[n]["stages"] for n in "ab"] == [{"ingest": "Completed"}] * 2
+    assert rows["a"]["episode"] == "mustard_seed0" and rows["b"]["episode"] == "hammer_seed1"
+    artifacts = ArtifactStore(store)
+    manifest = artifacts.lookup("ingest", rows["a"]["keys"]["ingest"])
+    assert manifest is not None and manifest["summary"]["frames"] == 172
+
+    # an override of a section ingest does not read changes nothing for it
+    state, again = run([a, b], store, "synth.fps=15")
+    assert state.is_completed()
+    assert [again[n]["status"] for n in "ab"] == ["cached", "cached"]
+    assert [again[n]["stages"] for n in "ab"] == [{"ingest": "Cached"}] * 2
+    assert [again[n]["keys"] for n in "ab"] == [rows[n]["keys"] for n in "ab"]
+
+
+def test_same_bytes_at_another_path_are_cached(sources: dict[str, Path],
+                                               tmp_path: Path) -> None:
+    store = tmp_path / "store"
+    _, first = run([copy(sources["mustard"], tmp_path / "here")], store)
+    moved = copy(sources["mustard"], tmp_path / "elsewhere" / "there")
+    shutil.rmtree(moved / "gt")  # ground truth never enters the key
+    _, second = run([moved], store)
+    assert second["there"]["stages"] == {"ingest": "Cached"}
+    assert second["there"]["keys"] == first["here"]["keys"]
+
+
+def test_changed_video_bytes_rerun_ingest(sources: dict[str, Path], tmp_path: Path) -> None:
+    folder = copy(sources["mustard"], tmp_path / "ep")
+    store = tmp_path / "store"
+    _, first = run([folder], store)
+    frames = read_video(folder / "rgb.mp4")
+    frames[0, 0, 0] = 255 - frames[0, 0, 0]  # one pixel of one frame
+    with VideoWriter(folder / "rgb.mp4", 30.0, frames.shape[2], frames.shape[1]) as w:
+        for frame in frames:
+            w.write(frame)
+    assert validate_episode(folder) == []
+    _, second = run([folder], store)
+    assert second["ep"]["stages"] == {"ingest": "Completed"}
+    assert second["ep"]["keys"]["ingest"] != first["ep"]["keys"]["ingest"]
+
+
+def test_a_broken_folder_fails_alone(sources: dict[str, Path], tmp_path: Path) -> None:
+    good_a, good_b = (copy(sources["mustard"], tmp_path / "good_a"),
+                      copy(sources["hammer"], tmp_path / "good_b"))
+    broken = copy(sources["hammer"], tmp_path / "broken")
+    (broken / "hands.npz").unlink()
+    state, rows = run([good_a, broken, good_b], tmp_path / "store")
+    assert state.is_failed() and "1 of 3 episodes failed: broken" in state.message
+    assert rows["broken"]["status"] == "failed"
+    assert rows["broken"]["stages"] == {"ingest": "Failed"}
+    assert "EpisodeError" in rows["broken"]["error"] and "hands.npz" in rows["broken"]["error"]
+    assert [rows[n]["status"] for n in ("good_a", "good_b")] == ["ok", "ok"]
+
+
+def test_artifact_is_committed_manifest_last(sources: dict[str, Path],
+                                             tmp_path: Path) -> None:
+    store = tmp_path / "store"
+    _, rows = run([copy(sources["mustard"], tmp_path / "ep")], store)
+    key = rows["ep"]["keys"]["ingest"]
+    folder = ArtifactStore(store).path("ingest", key)
+    manifest = json.loads((folder / MANIFEST).read_text())
+    assert sorted(p.name for p in folder.iterdir()) == ["episode.json", "ingest.json",
+                                                        MANIFEST]
+    assert manifest["files"] == {n: hash_file(folder / n) for n in ("episode.json",
+                                                                     "ingest.json")}
+    last = (folder / MANIFEST).stat().st_mtime_ns
+    assert all((folder / n).stat().st_mtime_ns <= last for n in manifest["files"])
+    assert json.loads((folder / "ingest.json").read_text()) == manifest["summary"]
+    assert not [p for p in folder.parent.iterdir() if p.name.startswith(".")]
+
+    # artifacts deleted by hand: Prefect's record is stale, the stage runs again
+    shutil.rmtree(store / "artifacts")
+    _, again = run([tmp_path / "ep"], store)
+    assert again["ep"]["stages"] == {"ingest": "Completed"}
+    assert ArtifactStore(store).lookup("ingest", key) is not None
+
+
+def test_cli_convert(sources: dict[str, Path], tmp_path: Path,
+                     capsys: pytest.CaptureFixture[str]) -> None:
+    good = copy(sources["mustard"], tmp_path / "good")
+    broken = copy(sources["mustard"], tmp_path / "broken")
+    (broken / "hands.npz").unlink()
+    store = tmp_path / "store"
+    assert main(["convert", str(good), str(broken), "--store", str(store), "--json"]) == 1
+    out, err = capsys.readouterr()
+    rows = {r["episode"]: r for r in json.loads(out)}
+    assert rows["mustard_seed0"]["status"] == "ok" and rows["broken"]["status"] == "failed"
+    assert f"egoengine convert: {broken}: ingest: EpisodeError" in err and "hands.npz" in err
+    assert main(["convert", str(good), "--store", str(store), "synth.fps=15"]) == 0
+    out, _ = capsys.readouterr()
+    assert out.splitlines()[1].split() == ["mustard_seed0", "cached", "ingest=Cached"]
+    # usage errors: exit 2 before anything runs
+    assert main(["convert", str(tmp_path / "nope"), "--store", str(store)]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["convert", str(good), "--store", str(store), "synth.widht=3"]) == 2
+    assert "unknown key" in capsys.readouterr().err
+
+
+def test_a_downstream_stage_drops_into_the_chain(sources: dict[str, Path],
+                                                 tmp_path: Path) -> None:
+    """How later stages join: a Stage, ``stage_task(stage)``, one entry in the chain.
+    A transient error is retried; an upstream failure leaves the downstream NotReady."""
+    calls: list[str] = []
+
+    def frames_x2(ctx: StageContext) -> dict[str, Any]:
+        calls.append(ctx.key)
+        if len(calls) == 1:
+            raise OSError("transient disk hiccup")
+        frames = ctx.manifest("ingest")["summary"]["frames"]
+        (ctx.out_dir / "double.json").write_text(json.dumps(2 * frames))
+        return {"double": 2 * frames}
+
+    double = stage_task(Stage(name="double", version="1", run=frames_x2, inputs=("ingest",)))
+
+    @flow
+    def two_stages(videos: list[str], store: str) -> list[dict[str, Any]]:
+        chain = [for_store(t, store, retries=1) for t in (ingest, double)]
+        runs = [submit_chain(chain, v, EngineConfig(), store) for v in videos]
+        return [episode_row(v, futures) for v, futures in zip(videos, runs, strict=True)]
+
+    good = copy(sources["mustard"], tmp_path / "good")
+    broken = copy(sources["mustard"], tmp_path / "broken")
+    (broken / "camera.json").unlink()
+    store = str(tmp_path / "store")
+    ok, bad = two_stages([str(good), str(broken)], store)
+    assert ok["stages"] == {"ingest": "Completed", "double": "Completed"} and len(calls) == 2
+    manifest = ArtifactStore(store).lookup("double", ok["keys"]["double"])
+    assert manifest is not None and manifest["summary"] == {"double": 2 * 172}
+    assert manifest["inputs"] == {"ingest": ok["keys"]["ingest"]}
+    assert bad["status"] == "failed" and bad["stages"]["double"] == "NotReady"
+    assert bad["error"].startswith("ingest: EpisodeError") and "camera.json" in bad["error"]
+    ok, _ = two_stages([str(good), str(broken)], store)
+    assert ok["status"] == "cached" and len(calls) == 2
+
+
+def test_engine_and_cli_import_without_prefect() -> None:
+    code = ("import sys, engine.cli, engine.pipeline, engine.store.artifacts; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('prefect', 'flows', "
+            "'tasks')))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
