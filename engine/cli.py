@@ -222,7 +222,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
     check_output_folder(out)
 
     try:
-        from engine.synth.generate import synthesize
+        from engine.synth.generate import SynthError, synthesize
     except ImportError as e:
         print(f"egoengine synth: error: the synthetic world is not available: {e}",
               file=sys.stderr)
@@ -231,6 +231,10 @@ def cmd_synth(args: argparse.Namespace) -> int:
     try:
         summary = synthesize(task=args.task, seed=args.seed, out_dir=out, cfg=cfg.synth,
                              seconds=args.seconds, progress=progress)
+    except SynthError as e:  # a request the world cannot honour (e.g. too short --seconds)
+        progress.close()
+        print(f"egoengine synth: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
     except Exception as e:
         progress.close()
         if os.environ.get("EGOENGINE_DEBUG"):
