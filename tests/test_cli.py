@@ -47,6 +47,7 @@ def stub_synth(monkeypatch: pytest.MonkeyPatch) -> list[dict[str, Any]]:
 
     module = types.ModuleType("engine.synth.generate")
     module.synthesize = synthesize  # type: ignore[attr-defined]
+    module.SynthError = type("SynthError", (ValueError,), {})  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "engine.synth.generate", module)
     return calls
 
@@ -145,10 +146,22 @@ def test_synth_failure_is_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPat
 
     module = types.ModuleType("engine.synth.generate")
     module.synthesize = synthesize  # type: ignore[attr-defined]
+    module.SynthError = type("SynthError", (ValueError,), {})  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "engine.synth.generate", module)
     monkeypatch.delenv("EGOENGINE_DEBUG", raising=False)
     assert main(["synth", "--task", "hammer", "--seed", "0", "--out", str(tmp_path / "o")]) == 1
     assert "synthesis failed: RuntimeError: hand slipped" in one_line(capsys.readouterr().err)
+
+
+def test_synth_impossible_duration_is_a_usage_error(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    """The real world refuses a plan compressed below 0.75x before any physics runs."""
+    out = tmp_path / "o"
+    assert main(["synth", "--task", "mustard", "--seed", "0", "--out", str(out),
+                 "--seconds", "2"]) == 2
+    err = one_line(capsys.readouterr().err)
+    assert "too short for task 'mustard'" in err
+    assert not out.exists()
 
 
 def test_progress_quarters_and_tty() -> None:

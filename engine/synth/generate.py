@@ -105,8 +105,10 @@ class SimulatedEpisode:
 
 
 def simulate_episode(task: str, seed: int, cfg: SynthConfig | None = None,
-                     seconds: float | None = None) -> SimulatedEpisode:
-    """Sample the scene for (task, seed, cfg) and run the human's physics (no rendering)."""
+                     seconds: float | None = None,
+                     progress: Progress | None = None) -> SimulatedEpisode:
+    """Sample the scene for (task, seed, cfg) and run the human's physics (no rendering).
+    Bad requests raise :class:`SynthError` before any physics (and before ``progress``)."""
     cfg = cfg or SynthConfig()
     if task not in TASKS:
         raise SynthError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
@@ -142,6 +144,8 @@ def simulate_episode(task: str, seed: int, cfg: SynthConfig | None = None,
     T_world_cam = head_trajectory(rng, t, hand_path, workspace,
                                   eye_height_m=float(rng.uniform(*cfg.eye_height_range_m)))
     sim = HumanSim(info, plan, T_world_cam, fps, hand.scale)
+    if progress:
+        progress(0, n, "physics")
     res = sim.run(n, spec.contact_pairs)
     success = spec.success(setup, res.record)
     return SimulatedEpisode(task, seed, spec, setup, hand, plan, info, sim, res, success, K,
@@ -153,9 +157,7 @@ def synthesize(task: str, seed: int, out_dir: str | Path, cfg: SynthConfig | Non
     """Generate one episode folder at ``out_dir``; returns a JSON-able summary."""
     cfg = cfg or SynthConfig()
     t_start = time.perf_counter()
-    if progress:
-        progress(0, 1, "physics")
-    e = simulate_episode(task, seed, cfg, seconds)
+    e = simulate_episode(task, seed, cfg, seconds, progress)
     spec, setup, hand, plan, info, sim, res, success = (e.spec, e.setup, e.hand, e.plan, e.info,
                                                        e.sim, e.res, e.success)
     K, T_world_cam, zt, rng, n, fps = e.K, e.T_world_cam, e.table_top_z, e.rng, e.n, cfg.fps
