@@ -23,3 +23,47 @@ synth:                          # the synthetic egocentric world (engine/synth)
   preview: true                 # write a small preview (contact sheet + video)
   preview_frames: 12            # frames shown in the preview contact sheet (>= 1)
   preview_video_width: 480      # width of the preview video in pixels (even)
+
+twin:                           # the digital twin (engine/twin, docs/twin.md)
+  # --- depth ---
+  depth_source: auto            # auto (given depth, else stereo) | given | stereo | foundation_stereo
+  stereo_min_depth_m: 0.25      # nearest depth the SGBM disparity range covers
+  stereo_block_size: 5          # SGBM matching block size in pixels (odd)
+  stereo_median_px: 5           # median filter on the disparity (0 = off)
+  # --- arm/hand mask ---
+  hand_mask_backend: keypoints  # keypoints (projected skeleton) | sam2 (slot)
+  finger_radius_m: 0.010        # finger bone radius
+  palm_radius_m: 0.014          # palm bone radius
+  forearm_radius_m: 0.034       # forearm (and sleeve) radius
+  forearm_length_m: 0.40        # forearm drawn from the wrist away from the fingers
+  mask_depth_band_m: 0.15       # keep mask pixels within this depth of the skeleton
+  # --- object tracking ---
+  object_tracker: icp           # icp (mesh + depth + mask) | foundation_pose (slot)
+  icp_iterations: 20            # point-to-plane ICP iterations per frame
+  icp_gate_m: 0.03              # depth points within this distance of the predicted surface
+  icp_max_residual_m: 0.006     # RMS fit residual above which the tracker re-initialises
+  min_object_points: 40         # fewer visible points = occluded (pose held)
+  init_yaw_hypotheses: 12       # yaw hypotheses of the frame-0 initialisation
+  # --- alignment (paper's TACO rule as fallback) ---
+  table_ransac_iterations: 300  # RANSAC iterations of the table-plane fit
+  table_inlier_m: 0.006         # RANSAC inlier distance to the plane
+  robot_base_distance_m: 0.6    # robot base to the objects' centre (TACO rule)
+  fallback_table_height_m: 0.72 # table height when no plane is found (TACO rule)
+
+retarget:                       # human keypoints -> XHand q_ref with mink (docs/retarget.md)
+  # --- losses: L_tip + lambda_w * L_wrist (+ posture regulariser) ---
+  tip_position_cost: 1.0        # fingertip position cost (per m), palm-relative targets
+  wrist_orientation_weight: 1.0 # lambda_w: wrist orientation cost (per rad)
+  wrist_position_cost: 1.0      # wrist position cost (per m)
+  posture_cost: 0.01            # finger posture regulariser toward the open pose (per rad)
+  wrist_offset_m: [0.0, 0.0, 0.0]  # robot wrist = human wrist + this offset (hand frame)
+  # --- solver ---
+  ik_iterations: 4              # mink.solve_ik iterations per frame (warm-started)
+  dt_s: 0.05                    # integration step of one IK iteration
+  damping: 0.01                 # Levenberg-Marquardt damping of solve_ik (smooths steps)
+  solver: daqp                  # qpsolvers backend
+  # --- finger self-collision ---
+  collision_min_distance_m: 0.003      # keep finger geoms at least this far apart
+  collision_detection_distance_m: 0.02 # pairs closer than this enter the QP
+  # --- tracking gaps ---
+  max_gap_frames: 5             # longest run of missing frames that is interpolated

@@ -74,7 +74,7 @@ def test_unknown_key_in_override() -> None:
     [line] = problems(overrides=("synth.widht=320",))
     assert line.startswith("override: synth.widht: unknown key (known: width, height, ")
     [line] = problems(overrides=("sinth.width=320",))
-    assert line == "override: sinth: unknown key (known: synth)"
+    assert line.startswith("override: sinth: unknown key (known: ") and "synth" in line
 
 
 def test_wrong_type() -> None:

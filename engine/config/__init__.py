@@ -1,7 +1,7 @@
 """Engine configuration: pydantic models, YAML presets in ``configs/``, dotted overrides."""
 
 from .loader import ConfigError, config_hash, dump_config, load_config, parse_value
-from .models import EngineConfig, SynthConfig
+from .models import EngineConfig, RetargetConfig, SynthConfig, TwinConfig
 
-__all__ = ["ConfigError", "EngineConfig", "SynthConfig", "config_hash", "dump_config",
-           "load_config", "parse_value"]
+__all__ = ["ConfigError", "EngineConfig", "RetargetConfig", "SynthConfig", "TwinConfig",
+           "config_hash", "dump_config", "load_config", "parse_value"]

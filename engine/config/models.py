@@ -8,7 +8,7 @@ Unknown keys are rejected everywhere (``extra="forbid"``) so a typo never passes
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field,
                       StrictBool, StrictFloat, StrictInt)
@@ -28,6 +28,13 @@ def _pair(v: Any) -> Any:
     """Accept a YAML list / tuple of exactly two items as ``(lo, hi)``."""
     if not isinstance(v, (list, tuple)) or len(v) != 2:
         raise ValueError(f"expected a list [lo, hi] of two numbers, got {v!r}")
+    return tuple(v)
+
+
+def _triple(v: Any) -> Any:
+    """Accept a YAML list / tuple of exactly three items as ``(x, y, z)``."""
+    if not isinstance(v, (list, tuple)) or len(v) != 3:
+        raise ValueError(f"expected a list [x, y, z] of three numbers, got {v!r}")
     return tuple(v)
 
 
@@ -73,9 +80,70 @@ class SynthConfig(BaseModel):
         return math.radians(self.hfov_deg)
 
 
+class TwinConfig(BaseModel):
+    """The digital twin (engine/twin): depth source, arm/hand mask, object tracking,
+    scene→simulator alignment. Model-free backends by default (docs/twin.md)."""
+
+    model_config = SECTION_CONFIG
+
+    # --- depth ---
+    depth_source: Literal["auto", "given", "stereo", "foundation_stereo"] = "auto"
+    stereo_min_depth_m: PositiveM = 0.25
+    stereo_block_size: Annotated[StrictInt, Field(ge=1, le=15)] = 5
+    stereo_median_px: Annotated[StrictInt, Field(ge=0, le=9)] = 5
+    # --- arm/hand mask ---
+    hand_mask_backend: Literal["keypoints", "sam2"] = "keypoints"
+    finger_radius_m: PositiveM = 0.010
+    palm_radius_m: PositiveM = 0.014
+    forearm_radius_m: PositiveM = 0.034
+    forearm_length_m: PositiveM = 0.40
+    mask_depth_band_m: PositiveM = 0.15
+    # --- object tracking ---
+    object_tracker: Literal["icp", "foundation_pose"] = "icp"
+    icp_iterations: Annotated[StrictInt, Field(ge=1, le=200)] = 20
+    icp_gate_m: PositiveM = 0.03
+    icp_max_residual_m: PositiveM = 0.006
+    min_object_points: Annotated[StrictInt, Field(ge=3)] = 40
+    init_yaw_hypotheses: Annotated[StrictInt, Field(ge=1, le=72)] = 12
+    # --- alignment (paper's TACO rule as fallback) ---
+    table_ransac_iterations: Annotated[StrictInt, Field(ge=10)] = 300
+    table_inlier_m: PositiveM = 0.006
+    robot_base_distance_m: PositiveM = 0.6
+    fallback_table_height_m: PositiveM = 0.72
+
+
+class RetargetConfig(BaseModel):
+    """Human → XHand retargeting with mink (engine/retarget, docs/retarget.md).
+
+    Costs are mink task costs: position costs per metre, orientation costs per radian,
+    posture cost per radian; only their ratios matter."""
+
+    model_config = SECTION_CONFIG
+
+    # --- losses (paper: L_tip + lambda_w * L_wrist) ---
+    tip_position_cost: Annotated[StrictFloat, Field(gt=0, allow_inf_nan=False)] = 1.0
+    wrist_orientation_weight: Annotated[StrictFloat, Field(ge=0, allow_inf_nan=False)] = 1.0
+    wrist_position_cost: Annotated[StrictFloat, Field(ge=0, allow_inf_nan=False)] = 1.0
+    posture_cost: Annotated[StrictFloat, Field(ge=0, allow_inf_nan=False)] = 0.01
+    wrist_offset_m: Annotated[tuple[StrictFloat, StrictFloat, StrictFloat],
+                              BeforeValidator(_triple)] = (0.0, 0.0, 0.0)
+    # --- solver ---
+    ik_iterations: Annotated[StrictInt, Field(ge=1, le=100)] = 4
+    dt_s: Annotated[StrictFloat, Field(gt=0, allow_inf_nan=False)] = 0.05
+    damping: Annotated[StrictFloat, Field(ge=0, allow_inf_nan=False)] = 0.01
+    solver: Literal["daqp"] = "daqp"  # qpsolvers backend of mink.solve_ik
+    # --- finger self-collision (mink CollisionAvoidanceLimit) ---
+    collision_min_distance_m: Annotated[StrictFloat, Field(ge=0, allow_inf_nan=False)] = 0.003
+    collision_detection_distance_m: PositiveM = 0.02
+    # --- tracking gaps ---
+    max_gap_frames: Annotated[StrictInt, Field(ge=0)] = 5
+
+
 class EngineConfig(BaseModel):
     """The whole configuration: one field per section. Adding a section is one line here."""
 
     model_config = SECTION_CONFIG
 
     synth: SynthConfig = Field(default_factory=SynthConfig)
+    twin: TwinConfig = Field(default_factory=TwinConfig)
+    retarget: RetargetConfig = Field(default_factory=RetargetConfig)

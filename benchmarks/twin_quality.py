@@ -1,0 +1,136 @@
+"""Quality of the digital twin (engine/twin) against the synthetic ground truth.
+
+For every task × seed: synthesise the episode, run ``build_twin`` and measure:
+  depth_absrel              stereo SGBM depth vs the true depth, mean |d - d*| / d* over
+                            pixels valid in both (every ``--depth-stride``-th frame)
+  depth_valid_fraction      fraction of pixels with a valid stereo depth
+  hand_mask_iou             twin arm/hand mask vs the true human mask (frames with a hand)
+  object_pos_err_median_m / object_pos_err_p90_m / object_rot_err_median_deg
+                            task object, frames where it is visible in the true label
+                            image (>= 30 px); rotation error is symmetry-aware (below)
+  seconds_per_frame         build_twin wall time / frames
+
+Rotation symmetry: bodies of revolution (mustard, water bottle: the nozzle is a few mm
+off-axis and not resolvable by depth ICP) are compared by the angle between their z
+axes only; a cube is compared modulo its 4-fold z symmetry; other objects by
+``mesh_symmetry`` of their mesh (usually "none": the full geodesic angle).
+
+    python benchmarks/twin_quality.py --seeds 1 --json benchmarks/results/twin_quality.json
+
+Targets (brief): hand mask IoU >= 0.85, object position error median <= 0.01 m, rotation
+error median <= 5 deg.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+TASKS = ("mustard", "drawer", "hammer", "flower")
+SYMMETRY = {"mustard": "z", "water_bottle": "z", "bottle": "z", "cube": "z4"}
+
+
+def _one(task: str, seed: int, root: Path, width: int, height: int, twin_depth: str,
+         depth_stride: int) -> dict:
+    from engine.config import SynthConfig, TwinConfig
+    from engine.episode import read_episode
+    from engine.synth.generate import synthesize
+    from engine.twin import StereoSGBMDepth, build_twin, mesh_symmetry, rotation_error_deg
+
+    out = root / f"{task}_{seed}"
+    synthesize(task, seed, out, SynthConfig(width=width, height=height, preview=False))
+    ep = read_episode(out)
+    # stereo depth quality
+    rel, cov = [], []
+    for i, d in enumerate(StereoSGBMDepth().frames(ep)):
+        if i % depth_stride:
+            continue
+        g = ep.depth(i)
+        v = (d > 0) & (g > 0)
+        cov.append(float((d > 0).mean()))
+        if v.any():
+            rel.append(float(np.mean(np.abs(d[v] - g[v]) / g[v])))
+    t0 = time.perf_counter()
+    twin = build_twin(ep, TwinConfig(depth_source=twin_depth))
+    sec = time.perf_counter() - t0
+    ious = []
+    for i in range(ep.num_frames):
+        gt = ep.gt_human_mask(i)
+        if gt.sum() < 30:
+            continue
+        pred = twin.hand_masks[i]
+        ious.append(float((pred & gt).sum() / max(1, (pred | gt).sum())))
+    name = ep.task_object
+    label = ep.gt_meta()["labels"].index(name) + 1
+    vis = np.array([(ep.gt_object_labels(i) == label).sum() >= 30 for i in range(ep.num_frames)])
+    est, gt_p = twin.object_poses[name], ep.gt_object_poses()[name]
+    sym = SYMMETRY.get(name) or mesh_symmetry(ep.meshes()[name])
+    pos = np.linalg.norm(est[:, :3, 3] - gt_p[:, :3, 3], axis=1)[vis]
+    rot = np.array([rotation_error_deg(a[:3, :3], b[:3, :3], sym)
+                    for a, b in zip(est[vis], gt_p[vis])])
+    return dict(task=task, seed=seed, frames=ep.num_frames, task_object=name, symmetry=sym,
+                depth_absrel=float(np.mean(rel)), depth_valid_fraction=float(np.mean(cov)),
+                hand_mask_iou=float(np.mean(ious)),
+                object_pos_err_median_m=float(np.median(pos)),
+                object_pos_err_p90_m=float(np.percentile(pos, 90)),
+                object_rot_err_median_deg=float(np.median(rot)),
+                visible_frames=int(vis.sum()), twin_depth_source=twin.depth_source,
+                table_height_err_m=abs(twin.alignment.table_height_m
+                                       - ep.meta.extra["table_top_z_m"]),
+                seconds_per_frame=sec / ep.num_frames)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--json", type=Path, required=True, help="write the report here")
+    ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--tasks", nargs="*", default=list(TASKS))
+    ap.add_argument("--width", type=int, default=320)
+    ap.add_argument("--height", type=int, default=240)
+    ap.add_argument("--twin-depth", default="auto", choices=["auto", "given", "stereo"],
+                    help="depth the twin runs on (auto = the episode's given depth)")
+    ap.add_argument("--depth-stride", type=int, default=10)
+    a = ap.parse_args(argv)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="twin-quality-") as tmp:
+        for task in a.tasks:
+            for seed in range(a.seeds):
+                try:
+                    r = _one(task, seed, Path(tmp), a.width, a.height, a.twin_depth,
+                             a.depth_stride)
+                except Exception as e:  # one bad episode fails alone, reported
+                    r = dict(task=task, seed=seed, error=f"{type(e).__name__}: {e}")
+                rows.append(r)
+                print(json.dumps(r), flush=True)
+    keys = ("depth_absrel", "depth_valid_fraction", "hand_mask_iou", "object_pos_err_median_m",
+            "object_pos_err_p90_m", "object_rot_err_median_deg", "seconds_per_frame",
+            "table_height_err_m")
+    ok = [r for r in rows if "error" not in r]
+
+    def agg(rs: list[dict]) -> dict:
+        return {k: float(np.mean([r[k] for r in rs])) for k in keys} if rs else {}
+
+    report = dict(
+        per_task={t: agg([r for r in ok if r["task"] == t]) for t in a.tasks},
+        overall=agg(ok), episodes=rows, failed=len(rows) - len(ok),
+        config=dict(seeds=a.seeds, width=a.width, height=a.height, twin_depth=a.twin_depth),
+        machine=dict(platform=platform.platform(), python=sys.version.split()[0],
+                     cpus=os.cpu_count()),
+        targets=dict(hand_mask_iou=">= 0.85", object_pos_err_median_m="<= 0.01",
+                     object_rot_err_median_deg="<= 5"))
+    a.json.parent.mkdir(parents=True, exist_ok=True)
+    a.json.write_text(json.dumps(report, indent=2) + "\n")
+    print(json.dumps(report["overall"], indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

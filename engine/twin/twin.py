@@ -1,0 +1,184 @@
+"""The twin stage: depth → arm/hand masks → task-object 6-D track → alignment.
+
+:func:`build_twin` (pure, in memory) and :func:`write_twin` (``twin.npz`` + ``twin.json``,
+format in docs/twin.md).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from engine.config.models import TwinConfig
+from engine.episode import Episode
+
+from .align import Alignment, align_scene
+from .depth import estimate_depth
+from .errors import TwinError
+from .hand_mask import hand_mask_backend
+from .object_track import FoundationPoseTracker, ICPTracker, check_mesh
+
+TWIN_VERSION = "1"
+
+
+@dataclass
+class TwinResult:
+    """Everything the later stages need. Poses are ``T_world_obj`` [N,4,4] float64."""
+
+    episode_id: str
+    depth_source: str
+    object_poses: dict[str, np.ndarray]
+    object_visible: dict[str, np.ndarray]  # name -> [N] bool (tracked this frame)
+    pose_source: dict[str, str]  # name -> "given" | "tracked"
+    hand_masks: np.ndarray  # [N, H, W] bool
+    alignment: Alignment
+    track_log: list[dict] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def summary(self) -> dict:
+        """Small JSON-able summary (twin.json)."""
+        return dict(
+            version=TWIN_VERSION, episode_id=self.episode_id, depth_source=self.depth_source,
+            frames=int(self.hand_masks.shape[0]),
+            image_size=[int(self.hand_masks.shape[2]), int(self.hand_masks.shape[1])],
+            objects={n: dict(pose_source=self.pose_source[n],
+                             visible_frames=int(self.object_visible[n].sum()))
+                     for n in self.object_poses},
+            hand_mask_fraction=float(self.hand_masks.mean()),
+            table_height_m=self.alignment.table_height_m,
+            alignment_source=self.alignment.source,
+            T_sim_world=self.alignment.T_sim_world.tolist(),
+            reinitialisations=int(sum(r.get("reinit", False) for r in self.track_log)),
+            seconds=round(self.seconds, 3))
+
+
+def _keypoints_cam(ep: Episode, i: int) -> dict[int, np.ndarray]:
+    T = np.linalg.inv(ep.camera_poses[i])
+    out = {}
+    for s in range(2):
+        if ep.hands.confidence[i, s] >= 0:
+            kp = ep.hands.keypoints[i, s].astype(np.float64)
+            if np.all(np.isfinite(kp)):
+                out[s] = kp @ T[:3, :3].T + T[:3, 3]
+    return out
+
+
+def build_twin(ep: Episode, cfg: TwinConfig | None = None,
+               max_frames: int | None = None) -> TwinResult:
+    """Build the digital twin of an episode (see the module docs). ``max_frames`` limits
+    the work to the first frames (tests, previews). Raises TwinError."""
+    cfg = cfg or TwinConfig()
+    t0 = time.perf_counter()
+    N, H, W = ep.num_frames, ep.camera.height, ep.camera.width
+    if max_frames is not None:
+        N = max(1, min(N, int(max_frames)))
+    if not np.any(ep.hands.confidence[:N] >= 0) or not np.any(
+            np.isfinite(ep.hands.keypoints[:N]).all(axis=(-1, -2))):
+        raise TwinError(f"{ep.root / 'hands.npz'}: no hand keypoints in any frame "
+                        "(all confidences -1 or NaN): cannot build the arm/hand mask")
+    given = ep.object_poses() or {}
+    meshes = ep.meshes()
+    name = ep.task_object
+    if name not in given:
+        check_mesh(meshes[name], ep.mesh_path(name))
+    src, depth_iter = estimate_depth(ep, cfg)
+    masker = hand_mask_backend(cfg)
+    tracker = None
+    if name not in given:
+        if cfg.object_tracker == "foundation_pose":
+            FoundationPoseTracker(meshes[name])
+        tracker = ICPTracker(meshes[name], gate_m=cfg.icp_gate_m,
+                             max_residual_m=cfg.icp_max_residual_m,
+                             min_points=cfg.min_object_points, iterations=cfg.icp_iterations,
+                             yaw_hypotheses=cfg.init_yaw_hypotheses)
+    masks = np.zeros((N, H, W), bool)
+    poses = np.full((N, 4, 4), np.nan)
+    visible = np.zeros(N, bool)
+    log: list[dict] = []
+    alignment = None
+    for i, depth in enumerate(depth_iter):
+        if i >= N:
+            break
+        kps = _keypoints_cam(ep, i)
+        rgb = ep.read_rgb(i)
+        if i == 0:
+            centre = (given[name][0][:3, 3] if name in given else None)
+            if centre is None and ep.prompt_point is not None and depth is not None:
+                u, v = (int(round(x)) for x in ep.prompt_point)
+                z = depth[min(v, H - 1), min(u, W - 1)]
+                if z > 0:
+                    pc = ep.camera.unproject(np.array([u, v], float), float(z))
+                    centre = ep.camera_poses[0][:3, :3] @ pc + ep.camera_poses[0][:3, 3]
+            if centre is None:
+                centre = ep.camera_poses[0][:3, 3] + ep.camera_poses[0][:3, 2] * 0.6
+            rough = masker.mask(rgb, None, kps, ep.camera, ep.camera_poses[0]) if kps else None
+            alignment = align_scene(depth, ep.camera, ep.camera_poses[0], centre, rough,
+                                    cfg.robot_base_distance_m, cfg.fallback_table_height_m,
+                                    cfg.table_ransac_iterations, cfg.table_inlier_m)
+            table_z = alignment.table_height_m if alignment.source == "plane" else None
+            if hasattr(masker, "table_z_m"):
+                masker.table_z_m = table_z
+        masks[i] = masker.mask(rgb, depth, kps, ep.camera, ep.camera_poses[i]) if kps else False
+        if i == 0 and tracker is not None:
+            tracker.table_z_m = table_z
+            tracker.start(depth, ep.camera, ep.camera_poses[0], masks[0], ep.prompt_point,
+                          rgb=rgb)
+        if tracker is None or depth is None:
+            continue
+        if tracker.pose is None:
+            if i > 0:
+                tracker.start(depth, ep.camera, ep.camera_poses[i], masks[i], ep.prompt_point,
+                              rgb=rgb)
+            if tracker.pose is None:
+                log.append(dict(frame=i, visible=False, points=0))
+                continue
+        r = tracker.step(depth, ep.camera, ep.camera_poses[i], masks[i], rgb)
+        r["frame"] = i
+        log.append(r)
+        poses[i] = tracker.pose
+        visible[i] = r["visible"]
+    if tracker is not None:
+        if not visible.any():
+            raise TwinError(f"task object {name!r} ({ep.mesh_path(name).name}) was never "
+                            "visible: no depth points matched its mesh near the prompt "
+                            "point in any frame")
+        # hold the first/last tracked pose over frames before the first fix
+        first = int(np.argmax(np.isfinite(poses[:, 0, 0])))
+        poses[:first] = poses[first]
+        for i in range(1, N):
+            if not np.isfinite(poses[i, 0, 0]):
+                poses[i] = poses[i - 1]
+    out_poses = {n: np.asarray(p, np.float64)[:N] for n, p in given.items()}
+    vis = {n: np.ones(N, bool) for n in given}
+    srcs = {n: "given" for n in given}
+    if tracker is not None:
+        out_poses[name], vis[name], srcs[name] = poses, visible, "tracked"
+    return TwinResult(ep.id, src, out_poses, vis, srcs, masks, alignment, log,
+                      time.perf_counter() - t0)
+
+
+def write_twin(result: TwinResult, out_dir: str | Path) -> dict:
+    """Write ``twin.npz`` and ``twin.json`` into ``out_dir``; returns the summary."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    arrays = {f"object_poses/{n}": p for n, p in result.object_poses.items()}
+    arrays.update({f"object_visible/{n}": v for n, v in result.object_visible.items()})
+    arrays["hand_masks"] = np.packbits(result.hand_masks, axis=-1)
+    arrays["hand_masks_shape"] = np.array(result.hand_masks.shape, np.int64)
+    arrays["T_sim_world"] = result.alignment.T_sim_world
+    arrays["table_height_m"] = np.array(result.alignment.table_height_m)
+    np.savez_compressed(out / "twin.npz", **arrays)
+    summary = result.summary()
+    (out / "twin.json").write_text(json.dumps(summary, indent=2) + "\n", "utf-8")
+    return summary
+
+
+def read_hand_masks(npz_path: str | Path) -> np.ndarray:
+    """Unpack ``hand_masks`` of a twin.npz into bool [N, H, W]."""
+    with np.load(npz_path) as z:
+        n, h, w = (int(x) for x in z["hand_masks_shape"])
+        return np.unpackbits(z["hand_masks"], axis=-1, count=w).astype(bool).reshape(n, h, w)
