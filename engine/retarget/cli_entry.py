@@ -1,0 +1,97 @@
+"""Retarget one episode folder and write its artifacts (for ``egoengine retarget``).
+
+``retarget.npz`` holds, per declared hand ``<side>`` (``left`` / ``right``):
+``<side>_q_ref`` [N,18] rad/m, ``<side>_tip_pos_m`` [N,5,3], ``<side>_tip_target_m``
+[N,5,3], ``<side>_palm_pos_m`` [N,3], ``<side>_tip_err_m`` [N,5], ``<side>_wrist_rot_err_rad``
+[N], ``<side>_tracked`` [N] bool, ``<side>_scale`` [] — world frame, metres, radians.
+``retarget.json`` is a small summary (see ``summarize``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from engine.config import RetargetConfig
+from engine.episode import read_episode
+
+from .retarget import RetargetResult, build_hand_model, retarget_hand
+
+NPZ_NAME = "retarget.npz"
+JSON_NAME = "retarget.json"
+
+
+def count_self_collisions(res: RetargetResult) -> int:
+    """Frames of ``res.q_ref`` with a penetrating contact between two robot hand geoms."""
+    hand = build_hand_model(res.side)
+    data = mujoco.MjData(hand.model)
+    bad = 0
+    for q in res.q_ref:
+        data.qpos[:] = q
+        mujoco.mj_forward(hand.model, data)
+        bad += int(any(data.contact[i].dist < 0 for i in range(data.ncon)))
+    return bad
+
+
+def count_limit_violations(res: RetargetResult, tol: float = 1e-9) -> int:
+    """Finger joint values outside their range (count over frames × joints)."""
+    hand = build_hand_model(res.side)
+    q = res.q_ref[:, 6:]
+    return int(((q < hand.joint_lower[6:] - tol) | (q > hand.joint_upper[6:] + tol)).sum())
+
+
+def summarize(res: RetargetResult, seconds: float) -> dict:
+    """JSON-able numbers of one hand's result (metres, degrees, frames per second)."""
+    err = res.tip_err_m
+    return dict(
+        frames=int(len(res.q_ref)), scale=float(res.scale),
+        tip_err_median_m=float(np.median(err)), tip_err_p90_m=float(np.percentile(err, 90)),
+        wrist_rot_err_median_deg=float(np.degrees(np.median(res.wrist_rot_err_rad))),
+        max_finger_step_rad=float(np.abs(np.diff(res.q_ref[:, 6:], axis=0)).max(initial=0.0)),
+        max_wrist_angle_step_rad=float(np.abs(np.diff(res.q_ref[:, 3:6], axis=0)).max(
+            initial=0.0)),
+        collision_backoffs=int(res.collision_backoffs),
+        joint_limit_violations=count_limit_violations(res),
+        self_collisions=count_self_collisions(res),
+        gaps=[list(g) for g in res.gaps], fps=float(len(res.q_ref) / max(seconds, 1e-9)))
+
+
+def run_retarget(episode_dir: str | Path, out_dir: str | Path,
+                 cfg: RetargetConfig | None = None, validate: bool = True) -> dict:
+    """Retarget every declared hand of the episode; write ``retarget.npz`` + ``.json``.
+
+    Returns the summary written to ``retarget.json``. ``validate=False`` skips the episode
+    validation (which decodes the videos) for a folder an earlier stage already checked.
+    Raises ``RetargetError`` (a hand cannot be retargeted) or ``EpisodeError``.
+    """
+    cfg = cfg or RetargetConfig()
+    ep = read_episode(episode_dir, validate=validate)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    arrays: dict[str, np.ndarray] = {}
+    hands: dict[str, dict] = {}
+    try:
+        for side, k in zip(ep.meta.hands, ep.meta.hand_slots):
+            t0 = time.perf_counter()
+            res = retarget_hand(ep.hands.keypoints[:, k], ep.hands.wrist_pose[:, k],
+                                ep.hands.confidence[:, k], side, cfg)
+            hands[side] = summarize(res, time.perf_counter() - t0)
+            arrays.update({f"{side}_q_ref": res.q_ref, f"{side}_tip_pos_m": res.tip_pos_m,
+                           f"{side}_tip_target_m": res.tip_target_m,
+                           f"{side}_palm_pos_m": res.palm_pos_m,
+                           f"{side}_tip_err_m": res.tip_err_m,
+                           f"{side}_wrist_rot_err_rad": res.wrist_rot_err_rad,
+                           f"{side}_tracked": res.tracked,
+                           f"{side}_scale": np.float64(res.scale),
+                           f"{side}_joint_names": np.array(res.joint_names)})
+    finally:
+        ep.close()
+    np.savez(out / NPZ_NAME, **arrays)
+    summary = dict(episode=str(ep.meta.id), fps=float(ep.fps), hands=hands,
+                   config=cfg.model_dump(mode="json"))
+    (out / JSON_NAME).write_text(json.dumps(summary, indent=2))
+    return summary

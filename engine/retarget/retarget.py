@@ -1,0 +1,366 @@
+"""Human hand keypoints → XHand reference joint trajectory ``q_ref`` with mink.
+
+Per frame t (paper, "Human-Centric Retargeting"):
+
+    q_t* = argmin_q  L_tip(q; t) + λ_w L_wrist(q; t) + posture regulariser
+           s.t. joint limits, finger self-collision avoidance.
+
+- ``L_wrist``: a mink ``FrameTask`` on the robot hand frame (``<prefix>base`` body, the
+  floating wrist) toward ``T_world_wrist_human · T(offset)``; orientation cost λ_w
+  (``wrist_orientation_weight``), position cost ``wrist_position_cost``.
+- ``L_tip``: one ``RelativeFrameTask`` per fingertip site, rooted at the robot hand frame,
+  toward the scaled human fingertip position in the human hand frame:
+  ``p_hand_tip_target = s · R_world_wrist_humanᵀ (p_world_tip − p_world_wrist)`` (position
+  only). Both hand frames share the convention x distal, z dorsal, origin at the wrist.
+- posture: a ``PostureTask`` toward ``OPEN_POSE`` on the finger joints only (wrist cost 0).
+- limits: ``ConfigurationLimit`` and a ``CollisionAvoidanceLimit`` over finger pairs
+  (thumb vs index/middle/ring/pinky links, neighbouring distal links, distal links vs palm).
+
+Each frame is warm-started from the previous solution (fingers) with the wrist joints
+seeded from the target wrist pose (Euler angles unwrapped toward the previous frame), then
+``ik_iterations`` steps of ``mink.solve_ik`` are integrated with step ``dt_s``.
+
+Scale ``s`` (human → robot): median over confident frames and over the four long fingers
+(index, middle, ring, pinky) of ``L_robot,k / L_human,k(t)``, where ``L_human,k(t)`` is the
+length of the polyline wrist → MCP → PIP → DIP → tip (flexion-invariant: the wrist → tip
+distance of the straightened finger) and ``L_robot,k`` the wrist → tip-site distance of the
+robot at the flat open pose (all finger joints 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mink
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from engine.config import RetargetConfig
+from engine.robots.xhand import (FINGERS, OPEN_POSE, XHAND_JOINTS, build_xhand,
+                                 finger_joint_names, wrist_joint_names, wrist_qpos)
+
+#: MediaPipe landmark indices of the fingertips, thumb to pinky (robot tip-site order).
+TIP_LANDMARKS = (4, 8, 12, 16, 20)
+#: Landmark chains wrist → MCP → PIP → DIP → tip of index..pinky (scale calibration).
+FINGER_CHAINS = ((0, 5, 6, 7, 8), (0, 9, 10, 11, 12), (0, 13, 14, 15, 16), (0, 17, 18, 19, 20))
+NQ = 18  # 6 wrist + 12 finger joints
+
+
+class RetargetError(ValueError):
+    """The human tracks cannot be retargeted (too long a gap, no tracked frame, bad input)."""
+
+
+@dataclass
+class RetargetResult:
+    """Retargeted trajectory of one hand. World frame, metres, radians.
+
+    ``q_ref`` [N,18]: 6 wrist joints (x, y, z, roll, pitch, yaw) then 12 finger joints
+    (``XHAND_JOINTS`` order). ``tip_pos_m`` / ``tip_target_m`` [N,5,3]: robot fingertip
+    sites and their targets (thumb..pinky); ``palm_pos_m`` [N,3]: robot palm site;
+    ``tip_err_m`` [N,5] = |tip − target|; ``wrist_rot_err_rad`` [N]: robot vs human wrist
+    orientation; ``scale``: human → robot; ``gaps``: interpolated runs (first, last) of
+    frames (inclusive); ``tracked`` [N]: frames with a valid observation;
+    ``collision_backoffs``: frames whose IK step was shortened to stay collision-free.
+    """
+
+    side: str
+    q_ref: np.ndarray
+    joint_names: list[str]
+    tip_pos_m: np.ndarray
+    tip_target_m: np.ndarray
+    palm_pos_m: np.ndarray
+    tip_err_m: np.ndarray
+    wrist_rot_err_rad: np.ndarray
+    scale: float
+    gaps: list[tuple[int, int]] = field(default_factory=list)
+    tracked: np.ndarray | None = None
+    collision_backoffs: int = 0
+
+
+# ----------------------------------------------------------------------- the robot model
+
+
+@dataclass
+class HandModel:
+    """A standalone XHand (no floor) for IK: model, names, geom pairs for self-collision."""
+
+    side: str
+    model: mujoco.MjModel
+    prefix: str
+    base: str
+    palm_site: str
+    tip_sites: list[str]
+    collision_pairs: list[tuple[list[str], list[str]]]
+    joint_lower: np.ndarray  # [18] (wrist: -inf)
+    joint_upper: np.ndarray  # [18] (wrist: +inf)
+    robot_finger_lengths_m: np.ndarray  # [4] wrist → tip at the flat pose, index..pinky
+
+
+def self_collision_pairs(prefix: str) -> list[tuple[list[str], list[str]]]:
+    """Finger geom pairs kept apart by the IK (mink ``geom_pairs`` format)."""
+    g = lambda *names: [prefix + n for n in names]  # noqa: E731
+    thumb = g("thumb_proximal", "thumb_distal")
+    others = g("index_proximal", "index_distal", "middle_proximal", "middle_distal",
+               "ring_proximal", "ring_distal", "pinky_proximal", "pinky_distal")
+    pairs = [(thumb, others)]
+    distal = g("index_distal", "middle_distal", "ring_distal", "pinky_distal")
+    for a, b in zip(distal[:-1], distal[1:]):
+        pairs.append(([a], [b]))
+    pairs.append((distal + g("thumb_distal"), g("palm")))
+    return pairs
+
+
+def build_hand_model(side: str) -> HandModel:
+    """Compile a standalone XHand of ``side`` for retargeting (wrist at the world origin)."""
+    if side not in ("left", "right"):
+        raise RetargetError(f"side must be 'left' or 'right', got {side!r}")
+    spec = mujoco.MjSpec()
+    names = build_xhand(spec, side=side, pos=(0.0, 0.0, 0.0), gravcomp=False)
+    model = spec.compile()
+    lower = np.full(NQ, -np.inf)
+    upper = np.full(NQ, np.inf)
+    for k, j in enumerate(XHAND_JOINTS):
+        lower[6 + k], upper[6 + k] = j.lower, j.upper
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)  # qpos0: wrist at origin, identity, fingers flat
+    tips = np.stack([data.site(s).xpos for s in names.tip_sites])
+    lengths = np.linalg.norm(tips[1:], axis=1)
+    return HandModel(side, model, names.prefix, names.base, names.palm_site, names.tip_sites,
+                     self_collision_pairs(names.prefix), lower, upper, lengths)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def human_finger_lengths(keypoints: np.ndarray) -> np.ndarray:
+    """[...,4] polyline lengths wrist → MCP → PIP → DIP → tip of index..pinky (m)."""
+    out = []
+    for chain in FINGER_CHAINS:
+        seg = np.diff(keypoints[..., list(chain), :], axis=-2)
+        out.append(np.linalg.norm(seg, axis=-1).sum(-1))
+    return np.stack(out, axis=-1)
+
+
+def calibrate_scale(keypoints: np.ndarray, tracked: np.ndarray, hand: HandModel) -> float:
+    """Median over tracked frames and index..pinky of L_robot / L_human (see module doc)."""
+    lengths = human_finger_lengths(keypoints[tracked])
+    ratios = hand.robot_finger_lengths_m[None, :] / np.maximum(lengths, 1e-6)
+    return float(np.median(ratios))
+
+
+def _valid_frames(keypoints: np.ndarray, wrist_pose: np.ndarray,
+                  confidence: np.ndarray) -> np.ndarray:
+    """Frames with confidence ≥ 0 and finite keypoints and wrist pose."""
+    conf = np.asarray(confidence, dtype=float)
+    ok = np.isfinite(conf) & (conf >= 0)
+    ok &= np.isfinite(keypoints).all(axis=(1, 2))
+    ok &= np.isfinite(wrist_pose).all(axis=(1, 2))
+    return ok
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) inclusive index runs where ``mask`` is True."""
+    idx = np.flatnonzero(mask)
+    if idx.size == 0:
+        return []
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    starts = np.concatenate([[idx[0]], idx[breaks + 1]])
+    ends = np.concatenate([idx[breaks], [idx[-1]]])
+    return [(int(a), int(b)) for a, b in zip(starts, ends)]
+
+
+def fill_gaps(keypoints: np.ndarray, wrist_pose: np.ndarray, confidence: np.ndarray,
+              max_gap_frames: int, side: str = "right"
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[int, int]]]:
+    """Interpolate missing frames: keypoints and wrist position linearly, wrist rotation by
+    slerp; leading / trailing gaps hold the nearest tracked frame.
+
+    Returns (keypoints [N,21,3], wrist_pose [N,4,4], tracked [N] bool, gaps). Raises
+    ``RetargetError`` for a gap longer than ``max_gap_frames`` or no tracked frame.
+    """
+    kp = np.array(keypoints, dtype=float)
+    W = np.array(wrist_pose, dtype=float)
+    tracked = _valid_frames(kp, W, confidence)
+    n = len(kp)
+    if not tracked.any():
+        raise RetargetError(f"no tracked frames for the {side} hand")
+    gaps = _runs(~tracked)
+    long = [(a, b) for a, b in gaps if b - a + 1 > max_gap_frames]
+    if long:
+        desc = ", ".join(f"{a}-{b} ({b - a + 1} frames)" for a, b in long)
+        raise RetargetError(f"the {side} hand is missing for longer than retarget."
+                            f"max_gap_frames={max_gap_frames} in frames {desc}")
+    if not gaps:
+        return kp, W, tracked, gaps
+    good = np.flatnonzero(tracked)
+    bad = np.flatnonzero(~tracked)
+    t = np.arange(n, dtype=float)
+    flat = kp.reshape(n, -1)
+    for c in range(flat.shape[1]):
+        flat[bad, c] = np.interp(t[bad], good, flat[good, c])
+    for c in range(3):
+        W[bad, c, 3] = np.interp(t[bad], good, W[good, c, 3])
+    tb = np.clip(t[bad], good[0], good[-1])
+    rots = Slerp(good.astype(float), Rotation.from_matrix(W[good, :3, :3]))(tb)
+    W[bad, :3, :3] = rots.as_matrix()
+    W[bad, 3, :] = (0.0, 0.0, 0.0, 1.0)
+    return flat.reshape(kp.shape), W, tracked, gaps
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def unwrapped_wrist_q(T_world_wrist: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
+    """Wrist joint values of ``T_world_wrist``, the Euler branch closest to ``prev``."""
+    q = wrist_qpos(T_world_wrist[:3, 3], T_world_wrist[:3, :3])
+    if prev is None:
+        return q
+    a = q[3:]
+    alt = np.array([a[0] + np.pi, np.pi - a[1], a[2] + np.pi])  # same rotation, other branch
+    best = None
+    for cand in (a, alt):
+        c = prev[3:] + _wrap(cand - prev[3:])
+        if best is None or np.abs(c - prev[3:]).max() < np.abs(best - prev[3:]).max():
+            best = c
+    q[3:] = best
+    return q
+
+
+def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    """Geodesic angle (rad) between rotation matrices [...,3,3]."""
+    tr = np.einsum("...ij,...ij->...", Ra, Rb)
+    return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+
+
+def _penetrating(conf: mink.Configuration, q: np.ndarray) -> bool:
+    """Whether two robot hand geoms interpenetrate at ``q`` (the model holds only the hand)."""
+    conf.update(q)
+    mujoco.mj_collision(conf.model, conf.data)
+    return any(conf.data.contact[i].dist < 0 for i in range(conf.data.ncon))
+
+
+def _back_off(conf: mink.Configuration, q_prev: np.ndarray, q_new: np.ndarray,
+              steps: int = 8) -> np.ndarray:
+    """Largest fraction of the finger step q_prev → q_new (bisection) that stays free of
+    self-penetration; the wrist joints keep their new values (they cannot cause any).
+
+    mink's CollisionAvoidanceLimit keeps pairs apart but cannot push an already
+    penetrating pair out (its normal flips), so a linearisation overshoot is undone here.
+    """
+    lo, hi = 0.0, 1.0
+    q = q_new.copy()
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        q[6:] = q_prev[6:] + mid * (q_new[6:] - q_prev[6:])
+        if _penetrating(conf, q):
+            hi = mid
+        else:
+            lo = mid
+    q[6:] = q_prev[6:] + lo * (q_new[6:] - q_prev[6:])
+    return q
+
+
+# --------------------------------------------------------------------------- retarget
+
+
+def retarget_hand(keypoints: np.ndarray, wrist_pose: np.ndarray, confidence: np.ndarray,
+                  side: str, cfg: RetargetConfig | None = None,
+                  hand: HandModel | None = None) -> RetargetResult:
+    """Retarget one human hand to the XHand.
+
+    keypoints [N,21,3] (world, m, MediaPipe order), wrist_pose [N,4,4] ``T_world_wrist``
+    (x distal, z dorsal), confidence [N] (−1 = missing). Returns a ``RetargetResult``.
+    """
+    cfg = cfg or RetargetConfig()
+    keypoints = np.asarray(keypoints, dtype=float)
+    wrist_pose = np.asarray(wrist_pose, dtype=float)
+    confidence = np.asarray(confidence, dtype=float).reshape(-1)
+    n = len(keypoints)
+    if keypoints.shape != (n, 21, 3) or wrist_pose.shape != (n, 4, 4) or len(confidence) != n:
+        raise RetargetError(f"expected keypoints [N,21,3], wrist_pose [N,4,4], confidence [N];"
+                            f" got {keypoints.shape}, {wrist_pose.shape}, {confidence.shape}")
+    if n == 0:
+        raise RetargetError(f"no tracked frames for the {side} hand")
+    hand = hand or build_hand_model(side)
+    if hand.side != side:
+        raise RetargetError(f"hand model is {hand.side!r}, asked for {side!r}")
+    kp, W, tracked, gaps = fill_gaps(keypoints, wrist_pose, confidence, cfg.max_gap_frames,
+                                     side)
+    scale = calibrate_scale(kp, tracked, hand)
+
+    # targets: robot wrist pose (world) and fingertips in the hand frame
+    offset = np.eye(4)
+    offset[:3, 3] = cfg.wrist_offset_m
+    T_target = W @ offset  # T_world_robotwrist
+    rel = kp[:, list(TIP_LANDMARKS)] - W[:, None, :3, 3]
+    tips_hand = scale * np.einsum("nji,nkj->nki", W[:, :3, :3], rel)  # R^T (p - o), [N,5,3]
+    tip_target_world = (np.einsum("nij,nkj->nki", T_target[:, :3, :3], tips_hand)
+                        + T_target[:, None, :3, 3])
+
+    model = hand.model
+    conf = mink.Configuration(model)
+    wrist_task = mink.FrameTask(hand.base, "body", position_cost=cfg.wrist_position_cost,
+                                orientation_cost=cfg.wrist_orientation_weight,
+                                lm_damping=1e-3)
+    tip_tasks = [mink.RelativeFrameTask(s, "site", hand.base, "body",
+                                        position_cost=cfg.tip_position_cost,
+                                        orientation_cost=0.0, lm_damping=1e-3)
+                 for s in hand.tip_sites]
+    posture_cost = np.zeros(model.nv)
+    posture_cost[6:] = cfg.posture_cost
+    posture = mink.PostureTask(model, cost=posture_cost)
+    q_post = np.zeros(model.nq)
+    q_post[6:] = OPEN_POSE
+    posture.set_target(q_post)
+    tasks = [wrist_task, *tip_tasks] + ([posture] if cfg.posture_cost > 0 else [])
+    limits = [mink.ConfigurationLimit(model),
+              mink.CollisionAvoidanceLimit(
+                  model, hand.collision_pairs,
+                  minimum_distance_from_collisions=cfg.collision_min_distance_m,
+                  collision_detection_distance=cfg.collision_detection_distance_m)]
+
+    q_ref = np.zeros((n, NQ))
+    tip_pos = np.zeros((n, 5, 3))
+    palm_pos = np.zeros((n, 3))
+    q = np.zeros(model.nq)
+    q[6:] = OPEN_POSE
+    q_open = q.copy()  # collision-free start of the finger joints
+    prev_wrist = None
+    n_backoff = 0
+    tip_ids = [model.site(s).id for s in hand.tip_sites]
+    palm_id = model.site(hand.palm_site).id
+    for t in range(n):
+        q[:6] = unwrapped_wrist_q(T_target[t], prev_wrist)
+        conf.update(q)
+        wrist_task.set_target(mink.SE3.from_matrix(T_target[t]))
+        for k, task in enumerate(tip_tasks):
+            task.set_target(mink.SE3.from_translation(tips_hand[t, k]))
+        for _ in range(cfg.ik_iterations):
+            v = mink.solve_ik(conf, tasks, cfg.dt_s, cfg.solver, damping=cfg.damping,
+                              limits=limits)
+            conf.integrate_inplace(v, cfg.dt_s)
+        q = np.clip(conf.q.copy(), hand.joint_lower, hand.joint_upper)
+        if _penetrating(conf, q):  # fall back toward the last collision-free solution
+            q = _back_off(conf, q_ref[t - 1] if t > 0 else q_open, q)
+            n_backoff += 1
+        prev_wrist = q[:6].copy()
+        q_ref[t] = q
+        conf.update(q)
+        tip_pos[t] = conf.data.site_xpos[tip_ids]
+        palm_pos[t] = conf.data.site_xpos[palm_id]
+
+    R_robot = Rotation.from_euler("XYZ", q_ref[:, 3:6]).as_matrix()  # = wrist_pose(q6)[1]
+    return RetargetResult(
+        side=side, q_ref=q_ref,
+        joint_names=wrist_joint_names(hand.prefix) + finger_joint_names(hand.prefix),
+        tip_pos_m=tip_pos, tip_target_m=tip_target_world, palm_pos_m=palm_pos,
+        tip_err_m=np.linalg.norm(tip_pos - tip_target_world, axis=-1),
+        wrist_rot_err_rad=rotation_angle(R_robot, W[:, :3, :3]), scale=scale,
+        gaps=gaps, tracked=tracked, collision_backoffs=n_backoff)
+
+
+__all__ = ["FINGERS", "HandModel", "RetargetError", "RetargetResult", "TIP_LANDMARKS",
+           "build_hand_model", "calibrate_scale", "fill_gaps", "human_finger_lengths",
+           "retarget_hand", "rotation_angle", "self_collision_pairs"]
