@@ -364,6 +364,9 @@ def cmd_convert(args: argparse.Namespace) -> int:
         raise UsageError(f"--store: {e}") from None
 
     try:
+        # Prefect's ephemeral server gets 20 s to start by default: too little on a busy
+        # 2-core worker; a user's explicit setting wins.
+        os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "90")
         from flows.convert import ConvertParams, convert  # Prefect loads only here
     except ImportError as e:
         print(f"egoengine convert: error: the convert flow is not available: {e}",

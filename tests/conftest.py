@@ -21,6 +21,8 @@ def pytest_configure(config: pytest.Config) -> None:
     os.environ.pop("PREFECT_API_URL", None)  # no server: ephemeral mode
     os.environ.pop("PREFECT_PROFILES_PATH", None)
     os.environ["PREFECT_SERVER_ANALYTICS_ENABLED"] = "false"
+    # the temporary server needs more than Prefect's default 20 s on a loaded 2-core CI box
+    os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")
     # registered before Prefect's own exit hooks, so it runs after its temporary server stops
     atexit.register(shutil.rmtree, home, ignore_errors=True)
 
