@@ -40,9 +40,10 @@ egl:
 demo: bootstrap
 	$(VENV)/bin/egoengine synth --task mustard --seed 0 --out $(DEMO_OUT)
 	@echo
-	@echo "Episode written to $(DEMO_OUT)"
-	@echo "Preview:"; find $(DEMO_OUT) -name 'preview*' 2>/dev/null | sed 's/^/  /' | grep . \
-	  || echo "  (no preview file found; preview=false?)"
+	@echo "Episode written to $(DEMO_OUT) (check it: $(VENV)/bin/egoengine validate $(DEMO_OUT))"
+	@echo "Preview (contact sheet and side-by-side video):"
+	@ls -1 $(DEMO_OUT)/preview/* 2>/dev/null | sed 's/^/  /' | grep . \
+	  || echo "  (no preview written; synth.preview=false?)"
 
 test: bootstrap
 	$(VENV)/bin/python -m pytest -q
