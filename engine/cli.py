@@ -75,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="check an episode folder",
                        description="Check an episode folder against the episode format.")
     p.add_argument("path", metavar="PATH", help="episode folder")
+    _add_config_args(p)  # read and checked like everywhere; no setting changes validation yet
     p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("config", help="inspect the configuration")
@@ -89,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
                              description="List the committed episodes of a dataset store.")
     p.add_argument("store", metavar="STORE", help="dataset store folder")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    _add_config_args(p)
     p.set_defaults(func=cmd_store_info)
     p = store_sub.add_parser("gc", help="delete uncommitted and replaced write attempts",
                              description="Delete write attempts that no commit references "
@@ -97,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grace-s", type=float, default=3600.0, metavar="S",
                    help="spare attempts younger than S seconds (in-flight writers; "
                    "default 3600)")
+    _add_config_args(p)
     p.set_defaults(func=cmd_store_gc)
 
     p = sub.add_parser(
@@ -141,6 +144,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EXIT_USAGE
         args.overrides = [*args.overrides, *extra]
     try:
+        if args.func in (cmd_validate, cmd_store_info, cmd_store_gc):
+            # These read no setting yet, but take --config/overrides like every command, so a
+            # bad file or override fails the same way everywhere.
+            load_config(args.config, args.overrides)
         return int(args.func(args))
     except UsageError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)

@@ -236,3 +236,12 @@ def test_version() -> None:
 def test_no_command_prints_help(capsys: pytest.CaptureFixture[str]) -> None:
     assert main([]) == 2
     assert "synth" in capsys.readouterr().err
+
+
+def test_every_command_checks_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """validate and store take --config/overrides too: an unknown key is one line, exit 2."""
+    for argv in (["validate", str(tmp_path)], ["store", "info", str(tmp_path)],
+                 ["store", "gc", str(tmp_path)]):
+        assert main([*argv, "synth.widht=3"]) == 2
+        err = one_line(capsys.readouterr().err)
+        assert "synth.widht: unknown key" in err
