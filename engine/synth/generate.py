@@ -237,7 +237,7 @@ def synthesize(task: str, seed: int, out_dir: str | Path, cfg: SynthConfig | Non
 def _render_frame(sim: HumanSim, res, rnd: FrameRenderer, k: int, cfg: SynthConfig,
                   geom_label: np.ndarray, human: np.ndarray) -> dict:
     data = sim.restore(res, k)
-    rgb, depth = rnd.rgb_depth(data, "cam_left", depth=True)
+    rgb, depth = rnd.rgb_depth(data, "cam_left", depth=cfg.write_depth)
     ids = rnd.geom_ids(data, "cam_left") + 1
     out = dict(rgb=rgb, depth=depth, human=human[ids], labels=geom_label[ids])
     if cfg.write_stereo:
