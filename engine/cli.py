@@ -78,6 +78,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)  # read and checked like everywhere; no setting changes validation yet
     p.set_defaults(func=cmd_validate)
 
+    for name, helptext in (("twin", "build the digital twin of an episode (depth, masks, "
+                                     "object poses, alignment)"),
+                           ("retarget", "retarget the human hand(s) of an episode to the XHand")):
+        p = sub.add_parser(name, help=helptext, description=helptext[0].upper() + helptext[1:]
+                           + ". Writes the stage artifacts documented in docs/formats.md.")
+        p.add_argument("episode", metavar="EPISODE", help="episode folder")
+        p.add_argument("--out", metavar="DIR",
+                       help=f"output folder (default: EPISODE/../<id>_{name})")
+        _add_config_args(p)
+        p.set_defaults(func=cmd_twin if name == "twin" else cmd_retarget)
+
     p = sub.add_parser("config", help="inspect the configuration")
     config_sub = p.add_subparsers(dest="config_command", metavar="ACTION", required=True)
     p = config_sub.add_parser("show", help="print the resolved configuration as YAML")
@@ -266,6 +277,50 @@ def cmd_validate(args: argparse.Namespace) -> int:
         return EXIT_FAILED
     meta: dict[str, Any] = json.loads((Path(args.path) / "episode.json").read_text())
     print(f"{args.path}: valid episode ({meta['num_frames']} frames, task {meta['task']})")
+    return EXIT_OK
+
+
+# ------------------------------------------------------------------- twin / retarget
+def _stage_out(args: argparse.Namespace, stage: str) -> Path:
+    ep = Path(args.episode)
+    if not ep.is_dir():
+        raise UsageError(f"EPISODE {ep} is not a folder")
+    out = Path(args.out) if args.out else ep.absolute().parent / f"{ep.absolute().name}_{stage}"
+    check_output_folder(out)
+    return out
+
+
+def cmd_twin(args: argparse.Namespace) -> int:
+    """``egoengine twin EPISODE``: twin.npz + twin.json (engine.twin)."""
+    cfg = load_config(args.config, args.overrides)
+    out = _stage_out(args, "twin")
+    from engine.episode import EpisodeError, read_episode
+    from engine.twin import TwinError, build_twin, write_twin
+
+    try:
+        ep = read_episode(args.episode)
+        summary = write_twin(build_twin(ep, cfg.twin), out)
+    except (EpisodeError, TwinError) as e:
+        print(f"egoengine twin: error: {e}", file=sys.stderr)
+        return EXIT_FAILED
+    print(json.dumps(summary, indent=2, default=str))
+    return EXIT_OK
+
+
+def cmd_retarget(args: argparse.Namespace) -> int:
+    """``egoengine retarget EPISODE``: retarget.npz + retarget.json (engine.retarget)."""
+    cfg = load_config(args.config, args.overrides)
+    out = _stage_out(args, "retarget")
+    from engine.episode import EpisodeError
+    from engine.retarget import RetargetError
+    from engine.retarget.cli_entry import run_retarget
+
+    try:
+        summary = run_retarget(args.episode, out, cfg.retarget)
+    except (EpisodeError, RetargetError) as e:
+        print(f"egoengine retarget: error: {e}", file=sys.stderr)
+        return EXIT_FAILED
+    print(json.dumps(summary, indent=2, default=str))
     return EXIT_OK
 
 

@@ -146,3 +146,13 @@ def test_cli_synth_then_validate(tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
     assert not (out / "stereo_right.mp4").exists()
+    # the retarget stage's command on the same episode
+    r = subprocess.run([sys.executable, "-m", "engine.cli", "retarget", str(out), "--out",
+                        str(tmp_path / "rt")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "rt" / "retarget.npz").exists() and '"right"' in r.stdout
+    # the twin command refuses a folder that is not an episode, in one line
+    (tmp_path / "empty").mkdir()
+    r = subprocess.run([sys.executable, "-m", "engine.cli", "twin", str(tmp_path / "empty")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1 and "episode.json" in r.stderr
