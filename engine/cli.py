@@ -290,38 +290,40 @@ def _stage_out(args: argparse.Namespace, stage: str) -> Path:
     return out
 
 
-def cmd_twin(args: argparse.Namespace) -> int:
-    """``egoengine twin EPISODE``: twin.npz + twin.json (engine.twin)."""
+def _stage_command(args: argparse.Namespace, stage: str, run, errors: tuple) -> int:
+    """Shared body of the single-stage commands: config, output folder, ``run(cfg, out)``
+    (returns the JSON summary), one line on stderr and exit 1 for the stage's ``errors``."""
     cfg = load_config(args.config, args.overrides)
-    out = _stage_out(args, "twin")
-    from engine.episode import EpisodeError, read_episode
-    from engine.twin import TwinError, build_twin, write_twin
-
+    out = _stage_out(args, stage)
     try:
-        ep = read_episode(args.episode)
-        summary = write_twin(build_twin(ep, cfg.twin), out)
-    except (EpisodeError, TwinError) as e:
-        print(f"egoengine twin: error: {e}", file=sys.stderr)
+        summary = run(cfg, out)
+    except errors as e:
+        print(f"egoengine {stage}: error: {e}", file=sys.stderr)
         return EXIT_FAILED
     print(json.dumps(summary, indent=2, default=str))
     return EXIT_OK
+
+
+def cmd_twin(args: argparse.Namespace) -> int:
+    """``egoengine twin EPISODE``: twin.npz + twin.json (engine.twin)."""
+    from engine.episode import EpisodeError, read_episode
+    from engine.twin import TwinError, build_twin, write_twin
+
+    return _stage_command(
+        args, "twin",
+        lambda cfg, out: write_twin(build_twin(read_episode(args.episode), cfg.twin), out),
+        (EpisodeError, TwinError))
 
 
 def cmd_retarget(args: argparse.Namespace) -> int:
     """``egoengine retarget EPISODE``: retarget.npz + retarget.json (engine.retarget)."""
-    cfg = load_config(args.config, args.overrides)
-    out = _stage_out(args, "retarget")
     from engine.episode import EpisodeError
     from engine.retarget import RetargetError
     from engine.retarget.cli_entry import run_retarget
 
-    try:
-        summary = run_retarget(args.episode, out, cfg.retarget)
-    except (EpisodeError, RetargetError) as e:
-        print(f"egoengine retarget: error: {e}", file=sys.stderr)
-        return EXIT_FAILED
-    print(json.dumps(summary, indent=2, default=str))
-    return EXIT_OK
+    return _stage_command(args, "retarget",
+                          lambda cfg, out: run_retarget(args.episode, out, cfg.retarget),
+                          (EpisodeError, RetargetError))
 
 
 # ----------------------------------------------------------------------------- config
