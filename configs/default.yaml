@@ -20,6 +20,7 @@ synth:                          # the synthetic egocentric world (engine/synth)
   # --- outputs ---
   write_depth: true             # write depth/ (uint16 PNG per frame)
   write_stereo: true            # write stereo_right.mp4
+  write_object_poses: false     # also write object_poses.npz as given input (mocap-like)
   preview: true                 # write a small preview (contact sheet + video)
   preview_frames: 12            # frames shown in the preview contact sheet (>= 1)
   preview_video_width: 480      # width of the preview video in pixels (even)
@@ -67,3 +68,62 @@ retarget:                       # human keypoints -> XHand q_ref with mink (docs
   collision_detection_distance_m: 0.02 # pairs closer than this enter the QP
   # --- tracking gaps ---
   max_gap_frames: 5             # longest run of missing frames that is interpolated
+  # --- outputs ---
+  overlay_video: true           # overlay.mp4: human hand | retargeted XHand in the camera
+
+sim:                            # the simulated twin (engine/sim, docs/solve.md)
+  substeps: 10                  # physics steps per control step (control = video rate)
+  solver_iterations: 20         # MuJoCo constraint solver iterations
+  ls_iterations: 10             # MuJoCo line-search iterations
+  # --- object collision: convex hull of each connected mesh component ---
+  collision: hull
+  max_hull_vertices: 48         # farthest-point subsampled hull vertices (MJX likes few)
+  # --- object dynamics (not observable in a video: configurable) ---
+  object_density_kg_m3: 600.0   # mass = density x hull volume
+  object_friction: 0.9          # sliding friction of the objects
+  table_friction: 0.8           # sliding friction of the table top
+  # --- which objects move, and how (read off the reference object trajectories) ---
+  static_motion_m: 0.005        # an object moving less than this ...
+  static_rotation_deg: 2.0      # ... and turning less than this is welded to the world
+  articulation: auto            # auto: straight-line, non-rotating motion -> slide joint | free
+  slide_damping_n_s_m: 6.0      # damping of an inferred slide joint (drawer, nail)
+  slide_frictionloss_n: 1.5     # dry friction of an inferred slide joint
+  table_margin_m: 0.15          # table top extends this far beyond the objects
+  robot_self_collision: true    # finger-finger contacts (false: faster MJX compile and run)
+
+solve:                          # the solvers (engine/solve, docs/solve.md)
+  mode: mpc                     # replay | mpc
+  backend: cpu                  # cpu (mujoco.rollout) | mjx (jax.jit + vmap)
+  threads: 0                    # CPU backend threads (0 = all cores)
+  chunk_steps: 20               # H: control steps per chunk
+  window_chunks: 2              # optimisation window: current + next chunk
+  objective:                    # paper appendix "Reward design"; defaults = simulation-only
+    c_threshold: 1.0            # C: terminate at e_t > C; r_obj = C - e_t
+    lambda_p_per_m2: 400.0      # lambda_p: (C / 0.05 m)^2 -> 5 cm alone terminates
+    lambda_r_per_rad2: 1.0      # lambda_R: (C / 1.0 rad)^2
+    track_objects: moving       # moving (every object that moves in the reference) | task
+    contact_bonus: 1.0          # thumb + another finger on a tracked object, per step
+    smoothness_weight_per_rad2: 0.0   # |a_t - a_{t-1}|^2 (off in simulation-only)
+    mimic_pos_weight_per_m2: 0.0      # beta_x: wrist position vs retargeted
+    mimic_rot_weight_per_rad2: 0.0    # beta_R: wrist rotation vs retargeted
+    mimic_joint_weight_per_rad2: 0.0  # beta_q: finger joints vs retargeted
+    lift_weight_per_m: 5.0      # lambda_z: (z_t - z_0) for objects the reference lifts
+    lift_min_ref_m: 0.03        # "the reference lifts it" = rises at least this much
+  mpc:                          # sampling MPC around the reference
+    samples: 32                 # control sequences per iteration (nominal included)
+    iterations: 6               # iterations per chunk (early stop when feasible + flat)
+    knots: 5                    # noise knots over the window, linearly interpolated
+    noise_pos_m: 0.01           # wrist position noise std at the first iteration
+    noise_rot_rad: 0.1          # wrist roll/pitch/yaw noise std
+    noise_joint_rad: 0.3        # finger joint noise std
+    anneal: 0.7                 # noise x anneal per iteration
+    temperature: 0.1            # softmax temperature on the score / its std
+    early_stop_improvement: 0.001  # relative improvement below which a feasible chunk stops
+    seed: 0                     # sampling seed (results are reproducible)
+  domain_randomization:         # randomised copies every sample is scored on (1 = off)
+    rollouts: 1
+    pair_margin_m: [0.0, 0.0]   # object geom margin U(lo, hi) (negative: a gap)
+    workspace_xy_m: [0.0, 0.0]  # free objects' initial x, y offset U(lo, hi)
+    mass_scale: [1.0, 1.0]      # object mass (and inertia) scale U(lo, hi)
+  preview: true                 # write preview.mp4
+  preview_width: 480            # preview video width in pixels

@@ -187,3 +187,17 @@ def test_dump_and_hash() -> None:
     # Key order in the source does not matter, only the values.
     assert config_hash(SynthConfig(height=240, width=320)) == config_hash(
         SynthConfig(width=320, height=240))
+
+
+def test_solver_presets() -> None:
+    """The paper's two settings: simulation-only (= defaults) and real-robot transfer."""
+    assert load_config(CONFIGS / "solve_sim.yaml") == EngineConfig()
+    real = load_config(CONFIGS / "solve_real.yaml")
+    assert real.solve.objective.thresholds() == pytest.approx((0.08, 2.5))
+    o, dr, m = real.solve.objective, real.solve.domain_randomization, real.solve.mpc
+    assert (o.contact_bonus, o.mimic_pos_weight_per_m2, o.mimic_rot_weight_per_rad2,
+            o.mimic_joint_weight_per_rad2, o.smoothness_weight_per_rad2) == (2.0, 0.2, 1.0,
+                                                                             0.0, 0.8)
+    assert (dr.rollouts, dr.pair_margin_m, dr.workspace_xy_m, dr.mass_scale) == (
+        8, (-0.005, 0.005), (-0.015, 0.015), (0.8, 1.2))
+    assert (m.noise_pos_m, m.noise_rot_rad, m.noise_joint_rad) == (0.045, 1.0, 0.8)

@@ -70,6 +70,8 @@ class SynthConfig(BaseModel):
     eye_height_range_m: RangeM = (1.20, 1.30)
     write_depth: StrictBool = True
     write_stereo: StrictBool = True
+    # given object poses (like a mocap dataset, e.g. TACO) besides the ground truth
+    write_object_poses: StrictBool = False
     preview: StrictBool = True
     preview_frames: Annotated[StrictInt, Field(ge=1)] = 12
     preview_video_width: EvenPx = 480
@@ -137,6 +139,115 @@ class RetargetConfig(BaseModel):
     collision_detection_distance_m: PositiveM = 0.02
     # --- tracking gaps ---
     max_gap_frames: Annotated[StrictInt, Field(ge=0)] = 5
+    # --- outputs ---
+    overlay_video: StrictBool = True  # overlay.mp4: human hand vs the retargeted XHand
+
+
+NonNegFloat = Annotated[StrictFloat, Field(ge=0, allow_inf_nan=False)]
+PositiveFloat = Annotated[StrictFloat, Field(gt=0, allow_inf_nan=False)]
+#: A closed interval ``(lo, hi)`` of any floats (``lo <= hi``).
+RangeF = Annotated[tuple[StrictFloat, StrictFloat], BeforeValidator(_pair),
+                   AfterValidator(_ordered)]
+
+
+class SimConfig(BaseModel):
+    """The simulated twin (engine/sim): physics rate, object collision and dynamics.
+
+    Control runs at the episode's frame rate; each control step is ``substeps`` physics
+    steps (timestep = 1 / (fps × substeps) seconds)."""
+
+    model_config = SECTION_CONFIG
+
+    substeps: Annotated[StrictInt, Field(ge=1, le=100)] = 10
+    solver_iterations: Annotated[StrictInt, Field(ge=1, le=200)] = 20
+    ls_iterations: Annotated[StrictInt, Field(ge=1, le=200)] = 10
+    # --- object collision geometry: convex hull of each connected mesh component ---
+    collision: Literal["hull"] = "hull"
+    max_hull_vertices: Annotated[StrictInt, Field(ge=8, le=512)] = 48
+    # --- object dynamics (unknown from a video: configurable) ---
+    object_density_kg_m3: PositiveFloat = 600.0
+    object_friction: PositiveFloat = 0.9
+    table_friction: PositiveFloat = 0.8
+    # --- which objects move, and how (from the reference object trajectories) ---
+    static_motion_m: NonNegFloat = 0.005
+    static_rotation_deg: NonNegFloat = 2.0
+    articulation: Literal["auto", "free"] = "auto"
+    slide_damping_n_s_m: NonNegFloat = 6.0
+    slide_frictionloss_n: NonNegFloat = 1.5
+    table_margin_m: PositiveM = 0.15
+    robot_self_collision: StrictBool = True  # finger-finger contacts (off: faster MJX)
+
+
+class ObjectiveConfig(BaseModel):
+    """The paper's objective (appendix "Reward design"). e_t = sqrt(λ_p e_p² + λ_R e_R²)
+    over the tracked objects (the worst object counts); a rollout terminates at e_t > C;
+    r_obj = C − e_t. Auxiliary terms are used by the optimiser only, never in the metrics."""
+
+    model_config = SECTION_CONFIG
+
+    c_threshold: PositiveFloat = 1.0
+    lambda_p_per_m2: PositiveFloat = 400.0  # C / 0.05 m, squared: 5 cm alone terminates
+    lambda_r_per_rad2: PositiveFloat = 1.0  # C / 1.0 rad, squared
+    track_objects: Literal["moving", "task"] = "moving"
+    contact_bonus: NonNegFloat = 1.0  # thumb + one other finger on a tracked object
+    smoothness_weight_per_rad2: NonNegFloat = 0.0  # ‖a_t − a_{t−1}‖²
+    mimic_pos_weight_per_m2: NonNegFloat = 0.0  # β_x
+    mimic_rot_weight_per_rad2: NonNegFloat = 0.0  # β_R
+    mimic_joint_weight_per_rad2: NonNegFloat = 0.0  # β_q
+    lift_weight_per_m: NonNegFloat = 5.0  # λ_z, applied when the reference lifts the object
+    lift_min_ref_m: PositiveM = 0.03
+
+    def thresholds(self) -> tuple[float, float]:
+        """(position m, rotation rad) at which one error alone reaches C."""
+        c = self.c_threshold
+        return c / math.sqrt(self.lambda_p_per_m2), c / math.sqrt(self.lambda_r_per_rad2)
+
+
+class MPCConfig(BaseModel):
+    """Sampling MPC around the reference (SPIDER-style): ``samples`` control sequences per
+    iteration (the nominal included), noise on ``knots`` knots linearly interpolated over
+    the window, annealed by ``anneal`` per iteration, softmax-weighted update."""
+
+    model_config = SECTION_CONFIG
+
+    samples: Annotated[StrictInt, Field(ge=2, le=65536)] = 32
+    iterations: Annotated[StrictInt, Field(ge=1, le=200)] = 6
+    knots: Annotated[StrictInt, Field(ge=2, le=64)] = 5
+    noise_pos_m: NonNegFloat = 0.01
+    noise_rot_rad: NonNegFloat = 0.10
+    noise_joint_rad: NonNegFloat = 0.30
+    anneal: Annotated[StrictFloat, Field(gt=0, le=1, allow_inf_nan=False)] = 0.7
+    temperature: PositiveFloat = 0.1  # of the score, normalised by its spread
+    early_stop_improvement: NonNegFloat = 0.001
+    seed: StrictInt = 0
+
+
+class DomainRandConfig(BaseModel):
+    """Randomised copies each sample is scored on (mean score); ``rollouts: 1`` = off."""
+
+    model_config = SECTION_CONFIG
+
+    rollouts: Annotated[StrictInt, Field(ge=1, le=256)] = 1
+    pair_margin_m: RangeF = (0.0, 0.0)
+    workspace_xy_m: RangeF = (0.0, 0.0)
+    mass_scale: RangeF = (1.0, 1.0)
+
+
+class SolveConfig(BaseModel):
+    """The solver (engine/solve): mode, chunking, rollout backend, objective, MPC, DR."""
+
+    model_config = SECTION_CONFIG
+
+    mode: Literal["replay", "mpc"] = "mpc"
+    backend: Literal["cpu", "mjx"] = "cpu"
+    threads: Annotated[StrictInt, Field(ge=0, le=512)] = 0  # CPU backend; 0 = all cores
+    chunk_steps: Annotated[StrictInt, Field(ge=1, le=1000)] = 20
+    window_chunks: Annotated[StrictInt, Field(ge=1, le=8)] = 2
+    objective: ObjectiveConfig = Field(default_factory=ObjectiveConfig)
+    mpc: MPCConfig = Field(default_factory=MPCConfig)
+    domain_randomization: DomainRandConfig = Field(default_factory=DomainRandConfig)
+    preview: StrictBool = True
+    preview_width: EvenPx = 480
 
 
 class EngineConfig(BaseModel):
@@ -147,3 +258,5 @@ class EngineConfig(BaseModel):
     synth: SynthConfig = Field(default_factory=SynthConfig)
     twin: TwinConfig = Field(default_factory=TwinConfig)
     retarget: RetargetConfig = Field(default_factory=RetargetConfig)
+    sim: SimConfig = Field(default_factory=SimConfig)
+    solve: SolveConfig = Field(default_factory=SolveConfig)

@@ -213,7 +213,8 @@ def synthesize(task: str, seed: int, out_dir: str | Path, cfg: SynthConfig | Non
             for pair, v in res.record.pair_contact.items():
                 contacts["pair_" + pair.replace("|", "__")] = v
             meshes = {o.name: o.mesh() for o in setup.objects}
-            w.finish(T_world_cam, tracks, meshes, gt=dict(
+            given = res.record.object_poses if cfg.write_object_poses else None
+            w.finish(T_world_cam, tracks, meshes, object_poses=given, gt=dict(
                 object_poses=res.record.object_poses, contacts=contacts, joint_angles=angles,
                 joint_names=joint_names(spec.hand_side), keypoints=gt_kp, wrist_pose=gt_wrist,
                 success=success, labels=names,
