@@ -1,0 +1,249 @@
+"""Rollout backends: a batch of initial states + control sequences → trajectories.
+
+One interface, two implementations:
+
+* :class:`CPURollout` — ``mujoco.rollout`` (C++, multithreaded, one ``MjData`` per thread);
+  used in tests and on CPU workers;
+* :class:`MJXRollout` — MJX (``jax.jit`` + ``jax.vmap`` over the batch, ``lax.scan`` over
+  control steps); used on GPU workers. Shapes are static: compile once per (scene
+  topology, batch, horizon) and reuse across chunks and episodes.
+
+Controls are position targets held for ``substeps`` physics steps (zero-order hold). Every
+backend reports, after each control step: the full physics state (``mjSTATE_FULLPHYSICS``),
+the tracked objects' poses (sim frame, quaternions w, x, y, z) and the thumb / other-finger
+contact flags per tracked object — all read from the scene's sensors, so both backends
+measure the same thing. Domain randomisation: ``variants`` are models of the same topology
+(mass, margin changed); ``variant`` [B] picks one per batch element.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Protocol
+
+import mujoco
+import numpy as np
+
+from .scene import SimScene
+
+FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+@dataclass
+class Trajectory:
+    """Result of a batched rollout (B samples, T control steps)."""
+
+    state: np.ndarray  # [B,T,nstate] full physics state after each control step
+    obj_pos: np.ndarray  # [B,T,K,3] m
+    obj_quat: np.ndarray  # [B,T,K,4] w, x, y, z
+    thumb_contact: np.ndarray  # [B,T,K] bool
+    other_contact: np.ndarray  # [B,T,K] bool
+    nq: int
+
+    @property
+    def qpos(self) -> np.ndarray:
+        """[B,T,nq] joint positions (robot first: wrist 6 + fingers 12, then objects)."""
+        return self.state[..., 1:1 + self.nq]
+
+    @property
+    def batch(self) -> int:
+        return int(self.state.shape[0])
+
+    @property
+    def steps(self) -> int:
+        return int(self.state.shape[1])
+
+    def take(self, idx) -> "Trajectory":
+        """The samples ``idx`` (an int keeps a batch axis of one)."""
+        sl = [idx] if isinstance(idx, (int, np.integer)) else idx
+        return Trajectory(self.state[sl], self.obj_pos[sl], self.obj_quat[sl],
+                          self.thumb_contact[sl], self.other_contact[sl], self.nq)
+
+
+class RolloutBackend(Protocol):
+    """What the solvers need from a simulator."""
+
+    name: str
+    device: str
+
+    def rollout(self, state0: np.ndarray, ctrl: np.ndarray,
+                variant: np.ndarray | None = None) -> Trajectory:
+        """``state0`` [B or 1, nstate], ``ctrl`` [B,T,nu] → :class:`Trajectory`."""
+        ...
+
+
+def _sensors_to_traj(scene: SimScene, state: np.ndarray, sens: np.ndarray,
+                     flags: tuple[np.ndarray, np.ndarray] | None = None) -> Trajectory:
+    pos = np.stack([sens[..., a:a + 3] for a in scene.pos_sensor], axis=-2)
+    quat = np.stack([sens[..., a:a + 4] for a in scene.quat_sensor], axis=-2)
+    if flags is None:
+        thumb = np.stack([(sens[..., i] > 0).any(-1) for i in scene.thumb_sensors], axis=-1)
+        other = np.stack([(sens[..., i] > 0).any(-1) for i in scene.other_sensors], axis=-1)
+    else:
+        thumb, other = flags
+    return Trajectory(state, pos, quat, thumb, other, int(scene.model.nq))
+
+
+def make_variants(scene: SimScene, n: int, mass_scale=(1.0, 1.0), margin_m=(0.0, 0.0),
+                  seed: int = 0) -> list[mujoco.MjModel]:
+    """``n`` models: variant 0 is the nominal scene; the others scale the masses (and
+    inertias) of the object bodies by U(mass_scale) and set the margin of object geoms to
+    U(margin_m) (negative = objects' surfaces pulled in, contacts later)."""
+    rng = np.random.default_rng(seed)
+    out = [scene.model]
+    m0 = scene.model
+    obj_bodies = [m0.body(o.name).id for o in scene.objects]
+    obj_geoms = [g for g in range(m0.ngeom) if m0.geom_bodyid[g] in obj_bodies]
+    for _ in range(1, n):
+        m = _copy_model(m0)
+        for b in obj_bodies:
+            s = rng.uniform(*mass_scale)
+            m.body_mass[b] *= s
+            m.body_inertia[b] *= s
+        mg = rng.uniform(*margin_m)
+        for g in obj_geoms:
+            m.geom_margin[g] = max(mg, 0.0)
+            m.geom_gap[g] = max(-mg, 0.0)  # negative margin: contacts only past the gap
+        out.append(m)
+    return out
+
+
+def _copy_model(m: mujoco.MjModel) -> mujoco.MjModel:
+    import copy
+    return copy.deepcopy(m)
+
+
+class CPURollout:
+    """``mujoco.rollout`` on ``threads`` threads (0 = all cores)."""
+
+    name = "cpu"
+
+    def __init__(self, scene: SimScene, threads: int = 0,
+                 variants: list[mujoco.MjModel] | None = None, chunk: int = 256) -> None:
+        from mujoco import rollout as _rollout
+        self.scene = scene
+        self.threads = threads or (os.cpu_count() or 1)
+        self.variants = variants or [scene.model]
+        self._pool = _rollout.Rollout(nthread=self.threads)
+        self._datas = [mujoco.MjData(scene.model) for _ in range(self.threads)]
+        self.chunk = chunk
+        self.device = f"cpu x{self.threads}"
+        self.steps_simulated = 0  # control steps
+
+    def close(self) -> None:
+        self._pool.close()
+
+    def rollout(self, state0: np.ndarray, ctrl: np.ndarray,
+                variant: np.ndarray | None = None) -> Trajectory:
+        ctrl = np.asarray(ctrl, np.float64)
+        B, T, nu = ctrl.shape
+        S = self.scene.substeps
+        state0 = np.broadcast_to(np.atleast_2d(state0), (B, state0.shape[-1]))
+        var = np.zeros(B, int) if variant is None else np.asarray(variant, int)
+        states, sens = [], []
+        for a in range(0, B, self.chunk):
+            b = min(B, a + self.chunk)
+            models = [self.variants[v] for v in var[a:b]]
+            u = np.repeat(ctrl[a:b], S, axis=1)
+            st, sd = self._pool.rollout(models, self._datas, np.ascontiguousarray(state0[a:b]),
+                                        np.ascontiguousarray(u))
+            states.append(st[:, S - 1::S])
+            sens.append(sd[:, S - 1::S])
+        self.steps_simulated += B * T
+        return _sensors_to_traj(self.scene, np.concatenate(states), np.concatenate(sens))
+
+
+class MJXRollout:
+    """MJX rollouts: ``jit(vmap(scan))``; ``variants`` differ only in body masses /
+    inertias and geom margins / gaps (carried as batched model fields)."""
+
+    name = "mjx"
+
+    def __init__(self, scene: SimScene, variants: list[mujoco.MjModel] | None = None) -> None:
+        import jax
+        import jax.numpy as jnp
+        from mujoco import mjx
+
+        self.scene = scene
+        self.variants = variants or [scene.model]
+        m = scene.model_no_contact_sensors or scene.model
+        self._mx = mjx.put_model(m)
+        self._fields = {k: jnp.asarray(np.stack([getattr(v, k) for v in self.variants]))
+                        for k in ("body_mass", "body_inertia", "geom_margin", "geom_gap")}
+        # geom id -> (thumb?, other finger?), and -> tracked object index (or -1)
+        is_thumb = np.zeros(m.ngeom, bool)
+        is_thumb[scene.thumb_geoms] = True
+        is_other = np.zeros(m.ngeom, bool)
+        is_other[scene.other_geoms] = True
+        obj_of = np.full(m.ngeom, -1, np.int32)
+        for k, g in enumerate(scene.object_geoms):
+            obj_of[g] = k
+        K = len(scene.tracked)
+        is_thumb, is_other, obj_of = (jnp.asarray(x) for x in (is_thumb, is_other, obj_of))
+
+        def flags(d):
+            con = d._impl.contact if hasattr(d, "_impl") else d.contact
+            g1, g2 = con.geom[:, 0], con.geom[:, 1]
+            on = con.dist < con.includemargin
+            ks = jnp.arange(K)[:, None]
+            hit1 = on[None] & (obj_of[g2][None] == ks)  # [K, ncon]: geom1 is the finger
+            hit2 = on[None] & (obj_of[g1][None] == ks)
+            thumb = (hit1 & is_thumb[g1][None]) | (hit2 & is_thumb[g2][None])
+            other = (hit1 & is_other[g1][None]) | (hit2 & is_other[g2][None])
+            return thumb.any(-1), other.any(-1)
+        self.device = str(jax.devices()[0])
+        self.steps_simulated = 0
+        S = scene.substeps
+        mx = self._mx
+
+        def one(qpos, qvel, ctrl, fields):
+            mm = mx.replace(**fields)
+            d = mjx.make_data(mm).replace(qpos=qpos, qvel=qvel, ctrl=ctrl[0])
+            d = mjx.forward(mm, d)
+
+            def control_step(d, u):
+                d = d.replace(ctrl=u)
+                d = jax.lax.fori_loop(0, S, lambda _, x: mjx.step(mm, x), d)
+                th, ot = flags(d)
+                return d, (d.time, d.qpos, d.qvel, d.sensordata, th, ot)
+
+            _, out = jax.lax.scan(control_step, d, ctrl)
+            return out
+
+        def batched(qpos, qvel, ctrl, var):
+            fields = {k: v[var] for k, v in self._fields.items()}
+            return jax.vmap(one)(qpos, qvel, ctrl, fields)
+
+        self._fn = jax.jit(batched)
+
+    def rollout(self, state0: np.ndarray, ctrl: np.ndarray,
+                variant: np.ndarray | None = None) -> Trajectory:
+        import jax.numpy as jnp
+        m = self.scene.model
+        ctrl = np.asarray(ctrl, np.float32)
+        B, T, _ = ctrl.shape
+        state0 = np.broadcast_to(np.atleast_2d(state0), (B, state0.shape[-1]))
+        nq, nv = m.nq, m.nv
+        var = np.zeros(B, np.int32) if variant is None else np.asarray(variant, np.int32)
+        t, q, v, sd, th, ot = self._fn(jnp.asarray(state0[:, 1:1 + nq], jnp.float32),
+                                       jnp.asarray(state0[:, 1 + nq:1 + nq + nv], jnp.float32),
+                                       jnp.asarray(ctrl), jnp.asarray(var))
+        t, q, v, sd = (np.asarray(x, np.float64) for x in (t, q, v, sd))
+        state = np.repeat(state0[:, None, :], T, axis=1).copy()
+        state[..., 0] = state0[:, None, 0] + t
+        state[..., 1:1 + nq] = q
+        state[..., 1 + nq:1 + nq + nv] = v
+        self.steps_simulated += B * T
+        return _sensors_to_traj(self.scene, state, sd, (np.asarray(th, bool),
+                                                        np.asarray(ot, bool)))
+
+
+def make_backend(scene: SimScene, name: str = "cpu", threads: int = 0,
+                 variants: list[mujoco.MjModel] | None = None) -> RolloutBackend:
+    """The backend called ``name`` (``cpu`` | ``mjx``) for ``scene``."""
+    if name == "cpu":
+        return CPURollout(scene, threads, variants)
+    if name == "mjx":
+        return MJXRollout(scene, variants)
+    raise ValueError(f"unknown rollout backend {name!r}; expected cpu or mjx")

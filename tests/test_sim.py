@@ -1,0 +1,169 @@
+"""engine.sim: scene assembly, the CPU rollout backend, the objective and the metrics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from engine.config import ObjectiveConfig, SimConfig
+from engine.sim import (CPURollout, EpisodeMetrics, SimObject, aggregate, build_scene,
+                        classify_motion, make_variants, tracking_error, valid_steps)
+from engine.sim.collision import CollisionError, convex_parts
+from engine.sim.scene import SceneError
+
+TABLE_Z = 0.70
+FPS = 30.0
+
+
+def poses_from(p: np.ndarray, R: np.ndarray | None = None) -> np.ndarray:
+    T = np.repeat(np.eye(4)[None], len(p), axis=0)
+    T[:, :3, 3] = p
+    if R is not None:
+        T[:, :3, :3] = R
+    return T
+
+
+def cube_object(name: str = "cube", steps: int = 30, lift_m: float = 0.0,
+                xy=(0.6, 0.0)) -> SimObject:
+    p = np.zeros((steps, 3))
+    p[:, :2] = xy
+    p[:, 2] = TABLE_Z + np.linspace(0.0, lift_m, steps)
+    return SimObject(name, trimesh.creation.box((0.05, 0.05, 0.05)).apply_translation(
+        [0, 0, 0.025]), poses_from(p))
+
+
+def q_above(xy=(0.6, 0.0), height=0.2) -> np.ndarray:
+    """Wrist above (x, y) at ``height`` over the table, palm down, fingers flat."""
+    q = np.zeros(18)
+    q[:3] = [xy[0] - 0.08, xy[1], TABLE_Z + height]
+    return q
+
+
+@pytest.fixture(scope="module")
+def scene():
+    cube = cube_object(lift_m=0.0)
+    cube.tracked = True
+    return build_scene([cube], TABLE_Z, q_above(), FPS, SimConfig(substeps=5))
+
+
+def test_convex_parts_split_components() -> None:
+    a = trimesh.creation.box((0.1, 0.02, 0.02))
+    b = trimesh.creation.cylinder(0.02, 0.05).apply_translation([0.2, 0, 0])
+    parts = convex_parts(trimesh.util.concatenate([a, b]), max_vertices=16)
+    assert len(parts) == 2
+    assert all(p.is_convex and len(p.vertices) <= 16 for p in parts)
+    with pytest.raises(CollisionError, match="bad.obj"):
+        convex_parts(trimesh.Trimesh(vertices=np.zeros((3, 3)), faces=[[0, 1, 2]]),
+                     source="bad.obj")
+
+
+def test_classify_motion() -> None:
+    cfg = SimConfig()
+    still = poses_from(np.tile([0.6, 0, TABLE_Z], (20, 1)))
+    assert classify_motion(still, cfg)[0] == "fixed"
+    line = poses_from(np.stack([np.full(20, 0.6), -np.linspace(0, 0.15, 20),
+                                np.full(20, TABLE_Z)], 1))
+    kind, axis, (lo, hi) = classify_motion(line, cfg)
+    assert kind == "slide" and np.allclose(axis, [0, -1, 0], atol=1e-6)
+    assert lo <= 0.0 and hi >= 0.15
+    R = Rotation.from_euler("z", np.linspace(0, 1.0, 20)[:, None]).as_matrix()
+    assert classify_motion(poses_from(line[:, :3, 3], R), cfg)[0] == "free"
+    assert classify_motion(line, SimConfig(articulation="free"))[0] == "free"
+
+
+def test_scene_sensors_and_errors(scene) -> None:
+    m = scene.model
+    assert scene.nu == 18 and scene.tracked == ["cube"]
+    assert len(scene.thumb_sensors[0]) == 2 and len(scene.other_sensors[0]) == 8
+    assert np.isclose(scene.timestep_s, 1 / (FPS * 5))
+    assert np.isclose(m.body("cube").mass[0], 600.0 * 0.05 ** 3, rtol=1e-3)
+    with pytest.raises(SceneError, match="no tracked object"):
+        build_scene([cube_object()], TABLE_Z, q_above(), FPS)
+    with pytest.raises(SceneError, match="no objects"):
+        build_scene([], TABLE_Z, q_above(), FPS)
+
+
+def test_cpu_rollout_holds_and_is_deterministic(scene) -> None:
+    be = CPURollout(scene, threads=2)
+    s0 = scene.initial_state()
+    u = np.repeat(scene.qpos0[None, None, :18], 3, 0).repeat(12, 1)
+    u[1, :, 2] += 0.01  # raise the wrist 1 cm
+    tr = be.rollout(s0, u)
+    assert tr.state.shape[:2] == (3, 12) and tr.obj_pos.shape == (3, 12, 1, 3)
+    assert be.steps_simulated == 36
+    # the hand holds its pose; the cube rests on the table
+    assert np.abs(tr.qpos[0, -1, :18] - scene.qpos0[:18]).max() < 2e-3
+    assert np.abs(tr.qpos[1, -1, 2] - (scene.qpos0[2] + 0.01)) < 2e-3
+    assert np.abs(tr.obj_pos[0, -1, 0, 2] - TABLE_Z) < 2e-3
+    # batch elements are independent and repeatable; chunked == in one go
+    again = be.rollout(s0, u[:1])
+    assert np.array_equal(again.state[0], tr.state[0])
+    first = be.rollout(s0, u[:1, :6])
+    second = be.rollout(first.state[0, -1], u[:1, 6:])
+    assert np.abs(second.qpos[0, -1] - tr.qpos[0, -1]).max() < 1e-6
+    be.close()
+
+
+def test_domain_randomised_variants(scene) -> None:
+    v = make_variants(scene, 4, mass_scale=(0.8, 1.2), margin_m=(-0.005, 0.005), seed=1)
+    b = scene.model.body("cube").id
+    assert v[0] is scene.model and len(v) == 4
+    masses = [m.body_mass[b] for m in v[1:]]
+    assert all(0.8 * v[0].body_mass[b] <= x <= 1.2 * v[0].body_mass[b] for x in masses)
+    assert len(set(masses)) == 3
+    be = CPURollout(scene, threads=1, variants=v)
+    tr = be.rollout(scene.initial_state(), np.repeat(scene.qpos0[None, None, :18], 4, 0)
+                    .repeat(3, 1), variant=np.arange(4))
+    assert tr.batch == 4
+    be.close()
+
+
+def test_finger_contacts_are_detected(scene) -> None:
+    """Flat fingers lowered onto the cube's top face: the other-finger flag turns on, the
+    thumb flag (the thumb lies beside the palm) stays off; nothing before touch-down."""
+    be = CPURollout(scene, threads=1)
+    q = q_above(height=0.10)
+    q[0] = 0.6 - 0.13  # proximal phalanges over the cube, the palm short of it
+    T = 30
+    u = np.repeat(q[None], T, 0)
+    u[:, 2] = TABLE_Z + 0.05 + 0.0105 - 0.003
+    u[:20, 2] = np.linspace(q[2], u[-1, 2], 20)
+    tr = be.rollout(scene.initial_state(qpos=np.concatenate([q, scene.qpos0[18:]])), u[None])
+    other = tr.other_contact[0, :, 0]
+    assert not other[:5].any() and other[-5:].all()
+    assert not tr.thumb_contact[0, :, 0].any()
+    be.close()
+
+
+def test_tracking_error_and_termination() -> None:
+    cfg = ObjectiveConfig(c_threshold=1.0, lambda_p_per_m2=400.0, lambda_r_per_rad2=1.0)
+    ref_p = np.zeros((4, 1, 3))
+    ref_q = np.tile([1.0, 0, 0, 0], (4, 1, 1))
+    sim_p = ref_p[None].copy()
+    sim_p[0, :, 0, 0] = [0.0, 0.03, 0.04, 0.06]
+    sim_q = np.tile(ref_q[None], (1, 1, 1, 1))
+    e, ep, eR = tracking_error(sim_p, sim_q, ref_p, ref_q, cfg)
+    assert np.allclose(e[0], [0.0, 0.6, 0.8, 1.2])
+    assert valid_steps(e, 1.0).tolist() == [3]
+    rot = Rotation.from_euler("x", 0.5).as_quat()
+    sim_q[0, 1, 0] = [rot[3], rot[0], rot[1], rot[2]]
+    e, _, eR = tracking_error(sim_p, sim_q, ref_p, ref_q, cfg)
+    assert np.isclose(eR[0, 1, 0], 0.5) and np.isclose(e[0, 1], np.hypot(0.6, 0.5))
+    assert cfg.thresholds() == (0.05, 1.0)
+
+
+def test_metrics_as_in_the_appendix() -> None:
+    C = 1.0
+    a = EpisodeMetrics(steps=100, tau=100, reward=80.0, c=C, sim_steps=5000, physics_steps=0)
+    b = EpisodeMetrics(steps=50, tau=10, reward=5.0, c=C, sim_steps=999, physics_steps=0)
+    c = EpisodeMetrics(steps=300, tau=300, reward=150.0, c=C, sim_steps=300, physics_steps=0)
+    agg = aggregate([a, b, c])
+    assert agg["sr"] == pytest.approx(2 / 3)
+    assert agg["step"] == pytest.approx((1 + 0.2 + 1) / 3)
+    assert agg["reward"] == pytest.approx((0.8 + 0.1 + 0.5) / 3)
+    # Cost: simulator steps over successful trajectories / their timesteps (b not counted)
+    assert agg["cost"] == pytest.approx((5000 + 300) / (100 + 300))
+    assert b.as_dict()["cost"] is None and a.as_dict()["cost"] == 50.0
+    assert aggregate([b])["cost"] is None
