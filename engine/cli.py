@@ -89,6 +89,21 @@ def build_parser() -> argparse.ArgumentParser:
         _add_config_args(p)
         p.set_defaults(func=cmd_twin if name == "twin" else cmd_retarget)
 
+    p = sub.add_parser("solve", help="solve an episode in simulation (replay or MPC)",
+                       description="Turn the retargeted reference into an executable robot "
+                       "trajectory in the simulated twin. Reads the twin and retarget "
+                       "artifacts; writes solve.npz, solve.json (SR, Step, Reward, Cost) and "
+                       "preview.mp4 (docs/solve.md).")
+    p.add_argument("episode", metavar="EPISODE", help="episode folder")
+    p.add_argument("--mode", choices=("replay", "mpc"),
+                   help="solver mode (default: solve.mode of the config, mpc)")
+    p.add_argument("--twin", metavar="DIR", help="twin artifacts (default: EPISODE/../<id>_twin)")
+    p.add_argument("--retarget", metavar="DIR",
+                   help="retarget artifacts (default: EPISODE/../<id>_retarget)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: EPISODE/../<id>_solve)")
+    _add_config_args(p)
+    p.set_defaults(func=cmd_solve)
+
     p = sub.add_parser("config", help="inspect the configuration")
     config_sub = p.add_subparsers(dest="config_command", metavar="ACTION", required=True)
     p = config_sub.add_parser("show", help="print the resolved configuration as YAML")
@@ -324,6 +339,26 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     return _stage_command(args, "retarget",
                           lambda cfg, out: run_retarget(args.episode, out, cfg.retarget),
                           (EpisodeError, RetargetError))
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    """``egoengine solve EPISODE``: solve.npz + solve.json + preview.mp4 (engine.solve)."""
+    from engine.episode import EpisodeError
+    from engine.sim import SceneError
+    from engine.solve.cli_entry import run_solve
+
+    ep = Path(args.episode).absolute()
+    twin = Path(args.twin) if args.twin else ep.parent / f"{ep.name}_twin"
+    ret = Path(args.retarget) if args.retarget else ep.parent / f"{ep.name}_retarget"
+    progress = Progress()
+
+    def run(cfg, out):
+        try:
+            return run_solve(ep, twin, ret, out, cfg, mode=args.mode, progress=progress)
+        finally:
+            progress.close()
+
+    return _stage_command(args, "solve", run, (EpisodeError, SceneError))
 
 
 # ----------------------------------------------------------------------------- config

@@ -1,0 +1,133 @@
+"""Solve one episode and write its artifacts (for ``egoengine solve``).
+
+``solve.npz`` (sim frame, metres, radians; T control steps, K tracked objects):
+``ctrl`` [T,18] executed position targets; ``wrist_pos_m`` [T,3], ``wrist_quat`` [T,4]
+(w, x, y, z) and ``finger_q_rad`` [T,12] of the robot after each step; ``object_names``
+[K]; ``object_pos_m`` [T,K,3], ``object_quat`` [T,K,4] simulated and ``ref_object_pos_m``
+/ ``ref_object_quat`` the reference; ``tracking_error`` [T] (e_t, NaN after the episode
+ended); ``grip`` [T] bool (thumb + another finger on a tracked object); ``T_sim_world``
+[4,4]; ``valid_steps`` [] (τ). ``solve.json``: metrics (``sr``, ``step``, ``reward``,
+``cost``, ``sim_steps``, ...), the scene, the chunks, the config. ``preview.mp4``: the
+robot in the twin (see :func:`render_preview`).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from engine.config import EngineConfig
+from engine.sim.problem import Problem, load_problem
+from engine.sim.rollout import make_backend, make_variants
+
+from .solver import Progress, SolveResult, solve
+
+NPZ_NAME, JSON_NAME, PREVIEW_NAME = "solve.npz", "solve.json", "preview.mp4"
+
+
+def _wrist_quat(q6: np.ndarray) -> np.ndarray:
+    xyzw = Rotation.from_euler("XYZ", q6[:, 3:6]).as_quat()
+    return np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
+
+
+def write_result(problem: Problem, res: SolveResult, out: Path, cfg: EngineConfig) -> dict:
+    """Write ``solve.npz`` + ``solve.json`` into ``out``; returns the summary."""
+    out.mkdir(parents=True, exist_ok=True)
+    q = res.qpos[:, :18]
+    ref = problem.reference
+    np.savez_compressed(
+        out / NPZ_NAME, ctrl=res.ctrl, wrist_pos_m=q[:, :3],
+        wrist_quat=np.where(np.isfinite(q[:, 3:4]), _wrist_quat(np.nan_to_num(q)), np.nan),
+        finger_q_rad=q[:, 6:18], object_names=np.array(problem.scene.tracked),
+        object_pos_m=res.obj_pos, object_quat=res.obj_quat,
+        ref_object_pos_m=ref.obj_pos[1:], ref_object_quat=ref.obj_quat[1:],
+        tracking_error=res.e, grip=res.contact, T_sim_world=problem.T_sim_world,
+        valid_steps=np.int64(res.metrics.tau), qpos=res.qpos)
+    summary = dict(episode=problem.episode_id, task=problem.task, side=problem.side,
+                   **res.summary(), scene=problem.scene.info,
+                   config=cfg.solve.model_dump(mode="json"))
+    (out / JSON_NAME).write_text(json.dumps(summary, indent=2) + "\n", "utf-8")
+    return summary
+
+
+def _text(img: np.ndarray, txt: str, org: tuple[int, int], rgb: tuple[int, int, int],
+          scale: float = 0.5) -> None:
+    import cv2
+    cv2.putText(img, txt, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(img, txt, org, cv2.FONT_HERSHEY_SIMPLEX, scale, rgb, 1, cv2.LINE_AA)
+
+
+def render_preview(problem: Problem, res: SolveResult, path: Path, width: int = 480,
+                   cfg: EngineConfig | None = None) -> Path:
+    """An mp4 of the executed trajectory: the XHand and the simulated objects in the twin,
+    green spheres at the reference object positions, the step, e_t and the verdict."""
+    import cv2
+    import mujoco
+
+    from engine.episode.video import VideoWriter
+
+    sc = problem.scene
+    m = sc.model
+    h = int(round(width * 0.75)) // 2 * 2
+    d = mujoco.MjData(m)
+    cam = mujoco.MjvCamera()
+    centre = problem.reference.obj_pos[0].mean(0)
+    cam.lookat[:] = centre + np.array([-0.05, 0.0, 0.05])
+    cam.distance, cam.azimuth, cam.elevation = 0.95, 200.0, -32.0
+    C = res.metrics.c
+    n = int(np.isfinite(res.e).sum())
+    with mujoco.Renderer(m, h, width) as r, VideoWriter(path, sc.fps, width, h) as vw:
+        r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        for t in range(n):
+            d.qpos[:] = res.qpos[t]
+            mujoco.mj_forward(m, d)
+            r.update_scene(d, cam)
+            for k in range(len(sc.tracked)):
+                if r.scene.ngeom >= r.scene.maxgeom:
+                    break
+                g = r.scene.geoms[r.scene.ngeom]
+                mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_SPHERE, np.array([0.012, 0, 0]),
+                                    problem.reference.obj_pos[t + 1, k], np.eye(3).ravel(),
+                                    np.array([0.1, 0.9, 0.2, 0.6], np.float32))
+                r.scene.ngeom += 1
+            img = np.ascontiguousarray(r.render())
+            ok = res.e[t] <= C
+            txt = f"{res.mode}  step {t + 1}/{res.metrics.steps}  e={res.e[t]:.2f}/{C:.1f}"
+            _text(img, txt, (8, 20), (255, 255, 255) if ok else (255, 80, 80))
+            if res.contact[t]:
+                _text(img, "grip", (8, 40), (120, 255, 120))
+            vw.write(img)
+        verdict = "SUCCESS" if res.metrics.success else f"TERMINATED at {res.metrics.tau}"
+        last = img.copy()
+        _text(last, verdict, (8, h - 12), (120, 255, 120) if res.metrics.success
+              else (255, 80, 80), scale=0.7)
+        for _ in range(int(sc.fps)):
+            vw.write(last)
+    return path
+
+
+def run_solve(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: str | Path,
+              out_dir: str | Path, cfg: EngineConfig | None = None, mode: str | None = None,
+              progress: Progress | None = None, max_steps: int | None = None) -> dict:
+    """Load the problem, solve it with ``mode`` (default ``cfg.solve.mode``) and write
+    ``solve.npz``, ``solve.json`` and (``cfg.solve.preview``) ``preview.mp4``."""
+    cfg = cfg or EngineConfig()
+    problem = load_problem(episode_dir, twin_dir, retarget_dir, cfg, max_steps=max_steps)
+    dr = cfg.solve.domain_randomization
+    variants = make_variants(problem.scene, dr.rollouts, dr.mass_scale, dr.pair_margin_m,
+                             seed=cfg.solve.mpc.seed)
+    backend = make_backend(problem.scene, cfg.solve.backend, cfg.solve.threads, variants)
+    try:
+        res = solve(problem, backend, cfg.solve, progress, mode=mode)
+    finally:
+        if hasattr(backend, "close"):
+            backend.close()
+    out = Path(out_dir)
+    summary = write_result(problem, res, out, cfg)
+    if cfg.solve.preview:
+        render_preview(problem, res, out / PREVIEW_NAME, cfg.solve.preview_width, cfg)
+        summary["preview"] = str(out / PREVIEW_NAME)
+    return summary

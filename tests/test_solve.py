@@ -1,0 +1,143 @@
+"""engine.solve end to end on a synthetic episode: twin → retarget → replay / MPC, the
+artifacts of ``egoengine solve``, the cost accounting, bad input; MJX vs CPU backends."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from engine.cli import main
+from engine.config import SynthConfig, load_config
+from engine.episode import read_episode
+from engine.retarget.cli_entry import run_retarget
+from engine.sim import CPURollout, SceneError, load_problem
+from engine.solve import solve
+from engine.solve.cli_entry import run_solve
+from engine.synth.generate import synthesize
+from engine.twin import build_twin, write_twin
+
+STEPS = 40  # two chunks of H = 20
+
+
+@pytest.fixture(scope="module")
+def case(tmp_path_factory):
+    """A mustard episode with given object poses, its twin and its retarget artifacts."""
+    root = tmp_path_factory.mktemp("solve")
+    ep = root / "mustard"
+    synthesize("mustard", 0, ep, SynthConfig(width=160, height=120, preview=False,
+                                             write_stereo=False, write_object_poses=True))
+    write_twin(build_twin(read_episode(ep)), root / "mustard_twin")
+    run_retarget(ep, root / "mustard_retarget", validate=False)
+    return root
+
+
+def _cfg(*extra: str):
+    return load_config(None, ["solve.mpc.samples=8", "solve.mpc.iterations=2",
+                              "solve.threads=2", "solve.preview=false", *extra])
+
+
+def test_problem_from_artifacts(case) -> None:
+    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
+                      _cfg(), max_steps=STEPS)
+    assert pb.reference.steps == STEPS + 1
+    assert pb.scene.tracked == ["mustard"]  # the plate does not move: welded, not tracked
+    assert pb.scene.info["objects"]["plate"]["joint"] == "fixed"
+    # the reference starts where the simulated object starts (sim frame)
+    be = CPURollout(pb.scene, threads=1)
+    tr = be.rollout(pb.scene.initial_state(), pb.reference.ctrl[None, 1:2])
+    assert np.linalg.norm(tr.obj_pos[0, 0, 0] - pb.reference.obj_pos[0, 0]) < 0.005
+    be.close()
+
+
+def test_replay_and_mpc_metrics_and_cost(case) -> None:
+    cfg = _cfg()
+    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
+                      cfg, max_steps=STEPS)
+    be = CPURollout(pb.scene, threads=2)
+    rep = solve(pb, be, cfg.solve, mode="replay")
+    assert rep.metrics.steps == STEPS and rep.metrics.sim_steps == STEPS
+    assert 0 < rep.metrics.tau <= STEPS
+    n0 = be.steps_simulated
+    mpc = solve(pb, be, cfg.solve, mode="mpc")
+    # every sample of every iteration counts: samples × window steps per iteration
+    spent = sum(8 * c["window"] * c["iterations"] for c in mpc.chunks)
+    assert mpc.metrics.sim_steps == spent == be.steps_simulated - n0
+    assert [c["start"] for c in mpc.chunks][:2] == [0, 20][:len(mpc.chunks)]
+    assert mpc.chunks[0]["window"] == 40
+    d = mpc.metrics.as_dict()
+    assert set(d) >= {"sr", "step", "reward", "cost", "sim_steps"}
+    assert np.all(np.isfinite(mpc.e[:mpc.metrics.tau]))
+    be.close()
+
+
+def test_solve_cli_writes_artifacts(case, tmp_path) -> None:
+    out = tmp_path / "solved"
+    rc = main(["solve", str(case / "mustard"), "--mode", "replay", "--out", str(out),
+               "solve.preview_width=160"])
+    assert rc == 0
+    s = json.loads((out / "solve.json").read_text())
+    assert s["mode"] == "replay" and s["steps"] > 100 and s["sim_steps"] == s["steps"]
+    with np.load(out / "solve.npz") as z:
+        T = s["steps"]
+        assert z["wrist_pos_m"].shape == (T, 3) and z["finger_q_rad"].shape == (T, 12)
+        assert z["object_pos_m"].shape == (T, 1, 3) and int(z["valid_steps"]) == s["tau"]
+        assert list(z["object_names"]) == ["mustard"]
+    assert (out / "preview.mp4").stat().st_size > 10_000
+
+
+def test_solve_bad_input_is_one_clear_error(case, tmp_path, capsys) -> None:
+    rc = main(["solve", str(case / "mustard"), "--twin", str(tmp_path / "nope"),
+               "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 1 and "twin.npz: missing" in err and err.count("\n") == 1
+    broken = tmp_path / "twin"
+    broken.mkdir()
+    (broken / "twin.npz").write_bytes(b"not a zip")
+    with pytest.raises(SceneError, match="unreadable twin artifact"):
+        run_solve(case / "mustard", broken, case / "mustard_retarget", tmp_path / "o2")
+
+
+@pytest.mark.skipif(os.environ.get("EGOENGINE_SKIP_MJX") == "1", reason="EGOENGINE_SKIP_MJX=1")
+def test_mjx_backend_matches_cpu() -> None:
+    """Same scene, same initial state, same controls: MJX (on the CPU here) and
+    ``mujoco.rollout`` agree on the robot joints, the object pose and the contact flags."""
+    from engine.config import SimConfig
+    from engine.sim import MJXRollout, build_scene
+    from tests.test_sim import FPS, TABLE_Z, cube_object, q_above
+
+    cube = cube_object()
+    cube.tracked = True
+    sc = build_scene([cube], TABLE_Z, q_above(height=0.10), FPS,
+                     SimConfig(substeps=4, robot_self_collision=False, max_hull_vertices=8))
+    q = sc.qpos0[:18].copy()
+    T = 12
+    u = np.repeat(q[None, None], 2, 0).repeat(T, 1)
+    u[:, :, 0] = 0.6 - 0.13
+    u[:, :, 2] = np.linspace(q[2], TABLE_Z + 0.05 + 0.0105 - 0.003, T)  # press onto the cube
+    u[1, :, 1] += 0.01
+    s0 = sc.initial_state()
+    a = CPURollout(sc, threads=1).rollout(s0, u)
+    b = MJXRollout(sc).rollout(s0, u)
+    assert np.abs(a.qpos[..., :18] - b.qpos[..., :18]).max() < 2e-3  # m / rad (float32)
+    assert np.abs(a.obj_pos - b.obj_pos).max() < 2e-3
+    assert a.other_contact.any() and b.other_contact.any()  # the fingers reach the cube
+    assert (a.other_contact == b.other_contact).mean() >= 0.9
+
+
+def test_real_transfer_preset_scores_randomised_copies(case) -> None:
+    """solve_real.yaml: every sample is rolled out on 8 randomised copies (all counted)."""
+    from pathlib import Path
+    cfg = load_config(Path(__file__).parents[1] / "configs" / "solve_real.yaml",
+                      ["solve.mpc.samples=4", "solve.mpc.iterations=1", "solve.threads=2"])
+    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
+                      cfg, max_steps=20)
+    from engine.sim import make_variants
+    dr = cfg.solve.domain_randomization
+    be = CPURollout(pb.scene, 2, make_variants(pb.scene, 8, dr.mass_scale, dr.pair_margin_m))
+    res = solve(pb, be, cfg.solve, mode="mpc")
+    assert res.metrics.sim_steps == 4 * 8 * 20
+    assert len(res.chunks) == 1 and res.chunks[0]["window"] == 20
+    be.close()
