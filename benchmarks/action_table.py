@@ -1,0 +1,128 @@
+"""The action-fidelity table (paper Tab. "actionsim"): SR / Step / Reward / Cost per solver.
+
+For every task × seed of the suite (``benchmarks/suite.py``: synthetic episodes with given
+object poses, their twin and retarget) and every mode: load the problem, solve it on the
+CPU backend, keep the metrics. Definitions as in the paper's appendix "Evaluation"
+(engine/sim/objective.py): SR = share of episodes that complete the reference without
+e_t > C; Step = mean τ/T; Reward = mean Σ(C − e_t)/(C·T); Cost = Σ simulator steps / Σ T
+over the successful episodes (every sample, iteration and DR copy counted).
+
+    python benchmarks/action_table.py --modes replay,mpc --seeds 5 --jobs 2 \
+        --json benchmarks/results/action_table.json
+
+JSON: ``{mode: {sr, step, reward, cost, wall_s, episodes, per_task: {task: {...}}},
+"episodes": [...], "meta": {...}}``. Extra ``key=value`` items are config overrides.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.suite import TASKS, prepare_case  # noqa: E402
+
+
+def _solve_case(case: str, modes: list[str], overrides: list[str], threads: int) -> list[dict]:
+    from engine.config import load_config
+    from engine.sim import load_problem, make_backend, make_variants
+    from engine.solve import solve
+
+    cfg = load_config(None, [*overrides, f"solve.threads={threads}"])
+    c = Path(case)
+    pb = load_problem(c / "episode", c / "twin", c / "retarget", cfg)
+    dr = cfg.solve.domain_randomization
+    variants = make_variants(pb.scene, dr.rollouts, dr.mass_scale, dr.pair_margin_m,
+                             seed=cfg.solve.mpc.seed)
+    out = []
+    for mode in modes:
+        be = make_backend(pb.scene, cfg.solve.backend, threads, variants)
+        t0 = time.perf_counter()
+        res = solve(pb, be, cfg.solve, mode=mode)
+        m = res.metrics.as_dict()
+        m.update(case=c.name, task=pb.task, mode=mode, wall_s=time.perf_counter() - t0,
+                 chunks=len(res.chunks))
+        out.append(m)
+        if hasattr(be, "close"):
+            be.close()
+    return out
+
+
+def _aggregate(rows: list[dict]) -> dict:
+    from engine.sim import EpisodeMetrics, aggregate
+    ms = [EpisodeMetrics(r["steps"], r["tau"], r["reward_sum"], 1.0, r["sim_steps"], 0)
+          for r in rows]
+    a = aggregate(ms)
+    a["wall_s"] = round(sum(r["wall_s"] for r in rows), 2)
+    return a
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--modes", default="replay,mpc")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--tasks", default=",".join(TASKS))
+    ap.add_argument("--suite", default="benchmarks/.suite")
+    ap.add_argument("--jobs", type=int, default=1, help="episodes solved in parallel")
+    ap.add_argument("--threads", type=int, default=0,
+                    help="rollout threads per job (default: cores / jobs)")
+    ap.add_argument("--json", required=True)
+    ap.add_argument("--jsonl", help="also append each episode's row here as it finishes")
+    ap.add_argument("overrides", nargs="*", help="config overrides key=value")
+    a = ap.parse_args(argv)
+    modes = a.modes.split(",")
+    tasks = a.tasks.split(",")
+    root = Path(a.suite)
+    cases = []
+    for s in range(a.seeds):
+        for t in tasks:
+            c = root / f"{t}_{s}"
+            if not (c / "done").is_file():
+                prepare_case(root, t, s, log=lambda m: print(m, flush=True))
+            cases.append(str(c))
+    threads = a.threads or max(1, (os.cpu_count() or 1) // a.jobs)
+    t0 = time.perf_counter()
+    rows: list[dict] = []
+    with ProcessPoolExecutor(a.jobs) as ex:
+        futs = {ex.submit(_solve_case, c, modes, a.overrides, threads): c for c in cases}
+        for f in futs:
+            for r in f.result():
+                rows.append(r)
+                if a.jsonl:
+                    with open(a.jsonl, "a") as fh:
+                        fh.write(json.dumps(r) + "\n")
+                print(f"{r['case']:>12} {r['mode']:>6}: tau {r['tau']}/{r['steps']} "
+                      f"reward {r['reward']:.3f} sim_steps {r['sim_steps']} "
+                      f"({r['wall_s']:.1f} s)", flush=True)
+    out: dict = {}
+    for mode in modes:
+        mr = [r for r in rows if r["mode"] == mode]
+        out[mode] = _aggregate(mr)
+        out[mode]["per_task"] = {t: _aggregate([r for r in mr if r["task"] == t])
+                                 for t in tasks if any(r["task"] == t for r in mr)}
+    out["episodes"] = rows
+    out["meta"] = dict(command=" ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
+                       machine=f"{platform.node()} {platform.machine()} "
+                               f"{os.cpu_count()} cores", python=platform.python_version(),
+                       jobs=a.jobs, threads_per_job=threads, overrides=a.overrides,
+                       total_wall_s=round(time.perf_counter() - t0, 1),
+                       date=time.strftime("%Y-%m-%d %H:%M:%S"))
+    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.json).write_text(json.dumps(out, indent=2) + "\n")
+    for mode in modes:
+        o = out[mode]
+        cost = "-" if o["cost"] is None else f"{o['cost']:.0f}"
+        print(f"{mode:>6}: SR {o['sr']:.2f} Step {o['step']:.2f} Reward {o['reward']:.2f} "
+              f"Cost {cost} ({o['episodes']} episodes, {o['wall_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

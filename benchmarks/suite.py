@@ -1,0 +1,87 @@
+"""The benchmark suite of solver problems: synthetic episodes + their twin and retarget.
+
+``prepare_suite(root, tasks, seeds)`` makes, for every task × seed, ``root/<task>_<seed>/``
+with ``episode/`` (synthesised with given object poses, as a mocap dataset such as TACO
+has them: the paper's simulation-only setting), ``twin/`` and ``retarget/``. Finished
+cases (a ``done`` marker) are reused, so the suite is built once and shared by
+``action_table.py`` and ``rollout_throughput.py``.
+
+    python benchmarks/suite.py --root benchmarks/.suite --seeds 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+from pathlib import Path
+
+TASKS = ("mustard", "drawer", "hammer", "flower")
+SLIM = ("episode.json", "camera.json", "camera_poses.npy", "hands.npz", "object_poses.npz",
+        "objects", "rgb.mp4")
+
+
+def prepare_case(root: Path, task: str, seed: int, width: int = 320, height: int = 240,
+                 log=print) -> Path:
+    """Build (or reuse) one case folder; returns it."""
+    from engine.config import SynthConfig
+    from engine.episode import read_episode
+    from engine.retarget.cli_entry import run_retarget
+    from engine.synth.generate import synthesize
+    from engine.twin import build_twin, write_twin
+
+    case = root / f"{task}_{seed}"
+    if (case / "done").is_file():
+        return case
+    if case.exists():
+        shutil.rmtree(case)
+    t0 = time.perf_counter()
+    ep = case / "episode"
+    synthesize(task, seed, ep, SynthConfig(width=width, height=height, preview=False,
+                                           write_stereo=False, write_object_poses=True))
+    write_twin(build_twin(read_episode(ep)), case / "twin")
+    run_retarget(ep, case / "retarget", validate=False)
+    (case / "done").write_text("ok\n")
+    log(f"{case.name}: built in {time.perf_counter() - t0:.1f} s")
+    return case
+
+
+def slim_copy(case: Path, dest: Path) -> None:
+    """Copy what the solver needs (no depth, no ground-truth images) to ``dest``."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for sub in ("twin", "retarget"):
+        shutil.copytree(case / sub, dest / sub, dirs_exist_ok=True)
+    for name in SLIM:
+        src = case / "episode" / name
+        if src.is_dir():
+            shutil.copytree(src, dest / "episode" / name, dirs_exist_ok=True)
+        elif src.exists():
+            (dest / "episode").mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / "episode" / name)
+    (dest / "done").write_text("ok\n")
+
+
+def prepare_suite(root: Path, tasks=TASKS, seeds: int = 5, log=print) -> list[Path]:
+    root.mkdir(parents=True, exist_ok=True)
+    return [prepare_case(root, t, s, log=log) for s in range(seeds) for t in tasks]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--root", default="benchmarks/.suite")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--tasks", default=",".join(TASKS))
+    ap.add_argument("--slim", default=None, help="also write a slim copy of the suite here")
+    a = ap.parse_args(argv)
+    cases = prepare_suite(Path(a.root), a.tasks.split(","), a.seeds,
+                          log=lambda m: print(m, flush=True))
+    if a.slim:
+        for c in cases:
+            slim_copy(c, Path(a.slim) / c.name)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    raise SystemExit(main())
