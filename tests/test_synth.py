@@ -151,6 +151,9 @@ def test_cli_synth_then_validate(tmp_path):
                         str(tmp_path / "rt")], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "rt" / "retarget.npz").exists() and '"right"' in r.stdout
+    from engine.episode.video import probe_video
+    n, w, h = probe_video(tmp_path / "rt" / "overlay.mp4")  # human | XHand, side by side
+    assert (w, h) == (2 * 96, 72) and n > 30
     # the twin command refuses a folder that is not an episode, in one line
     (tmp_path / "empty").mkdir()
     r = subprocess.run([sys.executable, "-m", "engine.cli", "twin", str(tmp_path / "empty")],

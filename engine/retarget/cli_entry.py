@@ -4,7 +4,8 @@
 ``<side>_q_ref`` [N,18] rad/m, ``<side>_tip_pos_m`` [N,5,3], ``<side>_tip_target_m``
 [N,5,3], ``<side>_palm_pos_m`` [N,3], ``<side>_tip_err_m`` [N,5], ``<side>_wrist_rot_err_rad``
 [N], ``<side>_tracked`` [N] bool, ``<side>_scale`` [] — world frame, metres, radians.
-``retarget.json`` is a small summary (see ``summarize``).
+``retarget.json`` is a small summary (see ``summarize``). ``overlay.mp4`` (when
+``overlay_video``): the human hand | the retargeted XHand in the episode camera.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from .retarget import RetargetResult, build_hand_model, retarget_hand
 
 NPZ_NAME = "retarget.npz"
 JSON_NAME = "retarget.json"
+OVERLAY_NAME = "overlay.mp4"
 
 
 def count_self_collisions(res: RetargetResult) -> int:
@@ -93,5 +95,13 @@ def run_retarget(episode_dir: str | Path, out_dir: str | Path,
     np.savez(out / NPZ_NAME, **arrays)
     summary = dict(episode=str(ep.meta.id), fps=float(ep.fps), hands=hands,
                    config=cfg.model_dump(mode="json"))
+    if cfg.overlay_video:
+        from .overlay import write_overlay
+        ep = read_episode(episode_dir, validate=False)
+        try:
+            q = {s: arrays[f"{s}_q_ref"] for s in ep.meta.hands}
+            summary["overlay"] = str(write_overlay(ep, q, out / OVERLAY_NAME))
+        finally:
+            ep.close()
     (out / JSON_NAME).write_text(json.dumps(summary, indent=2))
     return summary
