@@ -2,10 +2,10 @@
 
 The per-video DAG (``*``: not wired yet; each lands as one line in ``CHAIN``)::
 
-    ingest ──► twin* ──► retarget* ──► solve* ──► render/blend* ──► commit*
-    (check)    (depth,   (mink IK)     (chunked   (inpaint,         (into the
-               masks,                  Replay→MPC robot render,     dataset
-               poses)                  →RL)       blend)            store)
+    ingest ──► twin ──► retarget ──► solve ──► render/blend* ──► commit*
+    (check)    (depth,  (mink IK)    (Replay   (inpaint,         (into the
+               masks,                or MPC on robot render,     dataset
+               poses)                rollouts) blend)            store)
 
 Every stage is a cached task (``tasks/``): re-running on the same videos recomputes nothing
 that finished, a bad video fails alone, and the flow returns one row per episode (also
@@ -30,7 +30,10 @@ from engine.config import EngineConfig, load_config
 from engine.pipeline import Manifest
 from engine.store.store import DatasetStore
 from tasks.ingest import ingest
+from tasks.retarget import retarget
+from tasks.solve import solve
 from tasks.stages import for_store, stage_of
+from tasks.twin import twin
 
 __all__ = ["CHAIN", "ConvertParams", "convert", "episode_row", "submit_chain"]
 
@@ -38,9 +41,9 @@ __all__ = ["CHAIN", "ConvertParams", "convert", "episode_row", "submit_chain"]
 #: in ``inputs`` ("episode" is the episode folder itself).
 CHAIN: list[Task[..., Manifest]] = [
     ingest,  # validate the folder, record id/task/frames/content hash
-    # twin,      depth, masks, object 6D poses, alignment       (engine/twin)
-    # retarget,  human -> robot reference trajectory, mink IK   (engine/retarget)
-    # solve,     chunked Replay -> MPC -> RL on rollouts        (engine/solve)
+    twin,  # depth, masks, object 6D poses, alignment             (engine/twin)
+    retarget,  # human -> XHand reference trajectory, mink IK     (engine/retarget)
+    solve,  # Replay or chunked MPC on simulator rollouts          (engine/solve)
     # render,    human removal + robot render + blend           (engine/visual)
     # commit,    write the episode into the dataset store       (engine/store)
 ]
@@ -97,8 +100,9 @@ def convert(params: ConvertParams) -> list[dict[str, Any]] | State[Any]:
                                  description=f"{done}/{n} episodes finished")
     table = [r for r in rows if r is not None]
     create_table_artifact(
-        [{"episode": r["episode"], "status": r["status"], "stages": _stages_text(r),
-          "error": r["error"] or "", "path": r["path"]} for r in table],
+        [{"episode": r["episode"], "status": r["status"], "solved": _solved_text(r),
+          "stages": _stages_text(r), "error": r["error"] or "", "path": r["path"]}
+         for r in table],
         key="convert-episodes", description=f"convert: {n} episodes")
     failed = [r["episode"] for r in table if r["status"] == "failed"]
     if failed:
@@ -112,6 +116,7 @@ def episode_row(video: str, futures: dict[str, PrefectFuture[Manifest]]) -> dict
     each stage's final Prefect state name and each committed stage's key."""
     stages: dict[str, str] = {}
     keys: dict[str, str] = {}
+    solve: dict[str, Any] | None = None
     error: str | None = None
     episode = Path(video).name
     for name, future in futures.items():
@@ -123,6 +128,10 @@ def episode_row(video: str, futures: dict[str, PrefectFuture[Manifest]]) -> dict
             keys[name] = manifest["key"]
             if name == "ingest":
                 episode = manifest["summary"]["id"]
+            elif name == "solve":
+                sm = manifest["summary"]
+                solve = {k: sm.get(k) for k in ("mode", "success", "step", "reward", "cost",
+                                                "sim_steps")}
         elif error is None:
             error = f"{name}: {_failure_text(state)}"
     if error is not None:
@@ -132,7 +141,7 @@ def episode_row(video: str, futures: dict[str, PrefectFuture[Manifest]]) -> dict
     else:
         status = "ok"
     return {"episode": episode, "path": video, "status": status, "error": error,
-            "stages": stages, "keys": keys}
+            "stages": stages, "keys": keys, "solve": solve}
 
 
 def _failure_text(state: State[Any]) -> str:
@@ -145,6 +154,14 @@ def _failure_text(state: State[Any]) -> str:
         text = state.message or state.name or "did not finish"
     first, *rest = [line.strip() for line in text.splitlines() if line.strip()] or [text]
     return " ".join([first, "; ".join(rest)]) if rest else first
+
+
+def _solved_text(row: dict[str, Any]) -> str:
+    s = row.get("solve")
+    if not s:
+        return ""
+    verdict = "success" if s["success"] else f"terminated at {100 * s['step']:.0f}%"
+    return f"{s['mode']}: {verdict}, reward {s['reward']:.2f}"
 
 
 def _stages_text(row: dict[str, Any]) -> str:

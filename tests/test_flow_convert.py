@@ -32,7 +32,15 @@ from tasks.stages import for_store, stage_task
 pytestmark = pytest.mark.filterwarnings("ignore:The opentelemetry._logs module:DeprecationWarning")
 
 REPO = Path(__file__).resolve().parents[1]
-TINY = SynthConfig(width=96, height=72, preview=False, write_stereo=False)
+TINY = SynthConfig(width=96, height=72, preview=False, write_stereo=False,
+                   write_object_poses=True)
+STAGES = ("ingest", "twin", "retarget", "solve")
+#: keep the flow tests quick: replay instead of MPC, no videos
+FAST = ("solve.mode=replay", "solve.preview=false", "retarget.overlay_video=false")
+
+
+def all_(state: str) -> dict[str, str]:
+    return {s: state for s in STAGES}
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +63,7 @@ def copy(src: Path, dst: Path) -> Path:
 def run(videos: list[Path], store: Path, *overrides: str) -> tuple[Any, dict[str, dict]]:
     """Run the flow; ``(final state, {folder name: row})``."""
     params = ConvertParams(videos=[str(v) for v in videos], store=str(store),
-                           overrides=list(overrides), retries=0)
+                           overrides=[*FAST, *overrides], retries=0)
     state = convert(params, return_state=True)
     rows = state.result(raise_on_failure=False)
     assert isinstance(rows, list), rows
@@ -68,7 +76,8 @@ def test_rerun_is_cached(sources: dict[str, Path], tmp_path: Path) -> None:
     state, rows = run([a, b], store)
     assert state.is_completed()
     assert [rows[n]["status"] for n in "ab"] == ["ok", "ok"]
-    assert [rows[n]["stages"] for n in "ab"] == [{"ingest": "Completed"}] * 2
+    assert [rows[n]["stages"] for n in "ab"] == [all_("Completed")] * 2
+    assert rows["a"]["solve"]["mode"] == "replay" and rows["a"]["solve"]["sim_steps"] > 100
     assert rows["a"]["episode"] == "mustard_seed0" and rows["b"]["episode"] == "hammer_seed1"
     artifacts = ArtifactStore(store)
     manifest = artifacts.lookup("ingest", rows["a"]["keys"]["ingest"])
@@ -78,8 +87,14 @@ def test_rerun_is_cached(sources: dict[str, Path], tmp_path: Path) -> None:
     state, again = run([a, b], store, "synth.fps=15")
     assert state.is_completed()
     assert [again[n]["status"] for n in "ab"] == ["cached", "cached"]
-    assert [again[n]["stages"] for n in "ab"] == [{"ingest": "Cached"}] * 2
+    assert [again[n]["stages"] for n in "ab"] == [all_("Cached")] * 2
     assert [again[n]["keys"] for n in "ab"] == [rows[n]["keys"] for n in "ab"]
+
+    # a solver setting recomputes solve only, never twin or retarget
+    state, solver = run([a], store, "solve.objective.contact_bonus=0.5")
+    assert solver["a"]["stages"] == {**all_("Cached"), "solve": "Completed"}
+    assert solver["a"]["keys"]["twin"] == rows["a"]["keys"]["twin"]
+    assert solver["a"]["keys"]["solve"] != rows["a"]["keys"]["solve"]
 
 
 def test_same_bytes_at_another_path_are_cached(sources: dict[str, Path],
@@ -89,7 +104,7 @@ def test_same_bytes_at_another_path_are_cached(sources: dict[str, Path],
     moved = copy(sources["mustard"], tmp_path / "elsewhere" / "there")
     shutil.rmtree(moved / "gt")  # ground truth never enters the key
     _, second = run([moved], store)
-    assert second["there"]["stages"] == {"ingest": "Cached"}
+    assert second["there"]["stages"] == all_("Cached")
     assert second["there"]["keys"] == first["here"]["keys"]
 
 
@@ -104,7 +119,7 @@ def test_changed_video_bytes_rerun_ingest(sources: dict[str, Path], tmp_path: Pa
             w.write(frame)
     assert validate_episode(folder) == []
     _, second = run([folder], store)
-    assert second["ep"]["stages"] == {"ingest": "Completed"}
+    assert second["ep"]["stages"] == all_("Completed")
     assert second["ep"]["keys"]["ingest"] != first["ep"]["keys"]["ingest"]
 
 
@@ -116,7 +131,7 @@ def test_a_broken_folder_fails_alone(sources: dict[str, Path], tmp_path: Path) -
     state, rows = run([good_a, broken, good_b], tmp_path / "store")
     assert state.is_failed() and "1 of 3 episodes failed: broken" in state.message
     assert rows["broken"]["status"] == "failed"
-    assert rows["broken"]["stages"] == {"ingest": "Failed"}
+    assert rows["broken"]["stages"] == {**all_("NotReady"), "ingest": "Failed"}
     assert "EpisodeError" in rows["broken"]["error"] and "hands.npz" in rows["broken"]["error"]
     assert [rows[n]["status"] for n in ("good_a", "good_b")] == ["ok", "ok"]
 
@@ -140,7 +155,7 @@ def test_artifact_is_committed_manifest_last(sources: dict[str, Path],
     # artifacts deleted by hand: Prefect's record is stale, the stage runs again
     shutil.rmtree(store / "artifacts")
     _, again = run([tmp_path / "ep"], store)
-    assert again["ep"]["stages"] == {"ingest": "Completed"}
+    assert again["ep"]["stages"] == all_("Completed")
     assert ArtifactStore(store).lookup("ingest", key) is not None
 
 
@@ -150,14 +165,16 @@ def test_cli_convert(sources: dict[str, Path], tmp_path: Path,
     broken = copy(sources["mustard"], tmp_path / "broken")
     (broken / "hands.npz").unlink()
     store = tmp_path / "store"
-    assert main(["convert", str(good), str(broken), "--store", str(store), "--json"]) == 1
+    assert main(["convert", str(good), str(broken), "--store", str(store), "--json",
+                 *FAST]) == 1
     out, err = capsys.readouterr()
     rows = {r["episode"]: r for r in json.loads(out)}
     assert rows["mustard_seed0"]["status"] == "ok" and rows["broken"]["status"] == "failed"
     assert f"egoengine convert: {broken}: ingest: EpisodeError" in err and "hands.npz" in err
-    assert main(["convert", str(good), "--store", str(store), "synth.fps=15"]) == 0
+    assert main(["convert", str(good), "--store", str(store), "synth.fps=15", *FAST]) == 0
     out, _ = capsys.readouterr()
-    assert out.splitlines()[1].split() == ["mustard_seed0", "cached", "ingest=Cached"]
+    assert out.splitlines()[1].split()[:2] == ["mustard_seed0", "cached"]
+    assert all(f"{s}=Cached" in out for s in STAGES)
     # usage errors: exit 2 before anything runs
     assert main(["convert", str(tmp_path / "nope"), "--store", str(store)]) == 2
     assert "does not exist" in capsys.readouterr().err

@@ -7,9 +7,10 @@ Stages, in DAG order (wired ones are importable here)::
     ingest ──► twin ──► retarget ──► solve ──► render/blend ──► commit
 """
 
+from .action import RETARGET, SOLVE, TWIN
 from .ingest import INGEST, ingest
 from .stage import (Manifest, Stage, StageContext, StageInput, StageInputError, config_section,
                     input_hash, run_stage, stage_cache_key)
 
-__all__ = ["INGEST", "Manifest", "Stage", "StageContext", "StageInput", "StageInputError",
+__all__ = ["INGEST", "RETARGET", "SOLVE", "TWIN", "Manifest", "Stage", "StageContext", "StageInput", "StageInputError",
            "config_section", "ingest", "input_hash", "run_stage", "stage_cache_key"]

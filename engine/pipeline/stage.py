@@ -54,7 +54,8 @@ class Stage:
 
     ``run(ctx)`` writes its files into ``ctx.out_dir`` and returns a small JSON-able summary;
     ``version`` is bumped by hand whenever the code changes what the stage writes;
-    ``config_section`` names the :class:`EngineConfig` field it reads (``None``: none);
+    ``config_section`` names the :class:`EngineConfig` field it reads (``None``: none), or
+    a tuple of fields (the stage then sees an ``EngineConfig`` with only those set);
     ``inputs`` names the inputs it takes; ``permanent_errors`` are exception types that
     retrying cannot fix (the orchestrator does not retry them).
     """
@@ -62,7 +63,7 @@ class Stage:
     name: str
     version: str
     run: Callable[[StageContext], Mapping[str, Any]]
-    config_section: str | None = None
+    config_section: str | tuple[str, ...] | None = None
     inputs: tuple[str, ...] = ()
     permanent_errors: tuple[type[BaseException], ...] = field(default=())
 
@@ -72,11 +73,13 @@ class Stage:
                              "(starting with a letter)")
         if not isinstance(self.version, str) or not self.version:
             raise ValueError(f"stage {self.name}: version must be a non-empty string")
-        if self.config_section is not None \
-                and self.config_section not in EngineConfig.model_fields:
-            raise ValueError(f"stage {self.name}: config section {self.config_section!r} "
-                             f"is not a section of EngineConfig "
-                             f"({', '.join(EngineConfig.model_fields)})")
+        sections = (() if self.config_section is None else (self.config_section,)
+                    if isinstance(self.config_section, str) else self.config_section)
+        for sec in sections:
+            if sec not in EngineConfig.model_fields:
+                raise ValueError(f"stage {self.name}: config section {sec!r} "
+                                 f"is not a section of EngineConfig "
+                                 f"({', '.join(EngineConfig.model_fields)})")
 
 
 @dataclass(frozen=True)
@@ -122,8 +125,22 @@ def input_hash(name: str, value: StageInput) -> str:
 
 
 def config_section(stage: Stage, cfg: EngineConfig) -> BaseModel | None:
-    """The config section model ``stage`` reads, or ``None``."""
-    return None if stage.config_section is None else getattr(cfg, stage.config_section)
+    """The config section model ``stage`` reads, or ``None``; for several sections an
+    :class:`EngineConfig` holding those sections (the others at their defaults, and left
+    out of the key)."""
+    if stage.config_section is None:
+        return None
+    if isinstance(stage.config_section, str):
+        return getattr(cfg, stage.config_section)
+    return EngineConfig(**{name: getattr(cfg, name) for name in stage.config_section})
+
+
+def _config_dump(stage: Stage, section: BaseModel | None) -> dict[str, Any]:
+    if section is None:
+        return {}
+    if isinstance(stage.config_section, tuple):
+        return {name: dump_config(getattr(section, name)) for name in stage.config_section}
+    return dump_config(section)
 
 
 def stage_cache_key(stage: Stage, inputs: Mapping[str, StageInput],
@@ -136,8 +153,7 @@ def stage_cache_key(stage: Stage, inputs: Mapping[str, StageInput],
         raise StageInputError(f"stage {stage.name}: expected inputs {sorted(wanted)}, "
                               f"missing {missing}, unexpected {extra}")
     hashes = {name: input_hash(name, inputs[name]) for name in stage.inputs}
-    section = config_section(stage, cfg)
-    config = dump_config(section) if section is not None else {}
+    config = _config_dump(stage, config_section(stage, cfg))
     return stage_key(stage.name, stage.version, hashes, config), hashes
 
 
@@ -153,7 +169,7 @@ def run_stage(stage: Stage, inputs: Mapping[str, StageInput], cfg: EngineConfig,
     if found is not None:
         return found, True
     section = config_section(stage, cfg)
-    config_digest = hash_json(dump_config(section) if section is not None else {})
+    config_digest = hash_json(_config_dump(stage, section))
     with artifacts.open_dir(stage.name, key, stage_version=stage.version, inputs=hashes,
                             config_hash=config_digest) as out:
         ctx = StageContext(stage=stage, key=key, inputs=dict(inputs), input_hashes=hashes,

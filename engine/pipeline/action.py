@@ -1,0 +1,66 @@
+"""The action-branch stages: TWIN, RETARGET, SOLVE (thin wrappers of engine.twin,
+engine.retarget and engine.solve; formats in docs/formats.md, "Single-stage artifacts").
+
+Inputs: ``episode`` (the episode folder, already validated by ingest) and the upstream
+artifacts. The chain follows the design card (ingest → twin → retarget → solve): retarget
+takes the twin as an input, so a twin change also re-runs retargeting (about a second per
+video plus its overlay video).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from engine.config import EngineConfig
+from engine.episode import EpisodeError, read_episode
+
+from .stage import Stage, StageContext
+
+__all__ = ["RETARGET", "SOLVE", "TWIN"]
+
+
+def _twin(ctx: StageContext) -> dict[str, Any]:
+    from engine.twin import build_twin, write_twin
+    ep = read_episode(ctx.input_dir("episode"), validate=False)
+    try:
+        return write_twin(build_twin(ep, ctx.config), ctx.out_dir)
+    finally:
+        ep.close()
+
+
+def _retarget(ctx: StageContext) -> dict[str, Any]:
+    from engine.retarget.cli_entry import run_retarget
+    return run_retarget(ctx.input_dir("episode"), ctx.out_dir, ctx.config, validate=False)
+
+
+def _solve(ctx: StageContext) -> dict[str, Any]:
+    from engine.solve.cli_entry import run_solve
+    assert isinstance(ctx.config, EngineConfig)
+    s = run_solve(ctx.input_dir("episode"), ctx.input_dir("twin"), ctx.input_dir("retarget"),
+                  ctx.out_dir, ctx.config)
+    s.pop("chunks", None)  # the manifest keeps numbers; solve.json keeps the chunks
+    s.pop("preview", None)
+    s.pop("config", None)
+    return s
+
+
+def _errors(*names: str) -> tuple[type[BaseException], ...]:
+    out: list[type[BaseException]] = [EpisodeError]
+    if "twin" in names:
+        from engine.twin import TwinError
+        out.append(TwinError)
+    if "retarget" in names:
+        from engine.retarget import RetargetError
+        out.append(RetargetError)
+    if "sim" in names:
+        from engine.sim import SceneError
+        out.append(SceneError)
+    return tuple(out)
+
+
+TWIN = Stage(name="twin", version="1", run=_twin, config_section="twin",
+             inputs=("episode", "ingest"), permanent_errors=_errors("twin"))
+RETARGET = Stage(name="retarget", version="1", run=_retarget, config_section="retarget",
+                 inputs=("episode", "ingest", "twin"), permanent_errors=_errors("retarget"))
+SOLVE = Stage(name="solve", version="1", run=_solve, config_section=("sim", "solve"),
+              inputs=("episode", "twin", "retarget"), permanent_errors=_errors("sim"))
