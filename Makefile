@@ -39,11 +39,17 @@ egl:
 
 demo: bootstrap
 	$(VENV)/bin/egoengine synth --task mustard --seed 0 --out $(DEMO_OUT)
+	$(VENV)/bin/egoengine twin $(DEMO_OUT) > $(DEMO_OUT)_twin.log
+	$(VENV)/bin/egoengine retarget $(DEMO_OUT) > $(DEMO_OUT)_retarget.log
+	$(VENV)/bin/egoengine solve $(DEMO_OUT) --mode replay --out $(DEMO_OUT)_replay > $(DEMO_OUT)_replay.log
+	$(VENV)/bin/egoengine solve $(DEMO_OUT) --mode mpc > $(DEMO_OUT)_solve.log
 	@echo
 	@echo "Episode written to $(DEMO_OUT) (check it: $(VENV)/bin/egoengine validate $(DEMO_OUT))"
 	@echo "Preview (contact sheet and side-by-side video):"
 	@ls -1 $(DEMO_OUT)/preview/* 2>/dev/null | sed 's/^/  /' | grep . \
 	  || echo "  (no preview written; synth.preview=false?)"
+	@echo "Human hand vs retargeted XHand: $(DEMO_OUT)_retarget/overlay.mp4"
+	@$(VENV)/bin/python -c "import json; [print(f'Solved ({m}): success={s[\"success\"]} step={s[\"step\"]:.2f} reward={s[\"reward\"]:.2f} sim_steps={s[\"sim_steps\"]} -> {d}/preview.mp4') for m, d in (('replay', '$(DEMO_OUT)_replay'), ('mpc', '$(DEMO_OUT)_solve')) for s in [json.load(open(d + '/solve.json'))]]"
 
 test: bootstrap
 	$(VENV)/bin/python -m pytest -q
