@@ -12,7 +12,7 @@ MUJOCO_GL ?= egl
 PYOPENGL_PLATFORM ?= egl
 export MUJOCO_GL PYOPENGL_PLATFORM
 
-.PHONY: bootstrap egl demo test test-fast bench-synth clean clean-venv
+.PHONY: bootstrap egl demo test test-fast bench-synth server worker deploy clean clean-venv
 
 # Re-runs when pyproject.toml changes (the stamp lives inside the venv, so a deleted venv
 # is rebuilt too).
@@ -68,3 +68,21 @@ clean:
 
 clean-venv:
 	rm -rf $(VENV)
+
+# ---- a local deployment: `make server`, `make worker`, `make deploy` (docs/user_guide.md)
+PREFECT_PORT ?= 4200
+PREFECT_SERVER_HOME ?= $(CURDIR)/.prefect-server
+POOL ?= egoengine-process
+API := http://127.0.0.1:$(PREFECT_PORT)/api
+
+server: bootstrap
+	PREFECT_HOME=$(PREFECT_SERVER_HOME) PREFECT_SERVER_ANALYTICS_ENABLED=false \
+	  $(VENV)/bin/prefect server start --host 127.0.0.1 --port $(PREFECT_PORT)
+
+worker: bootstrap
+	PREFECT_API_URL=$(API) $(VENV)/bin/prefect work-pool inspect $(POOL) >/dev/null 2>&1 || \
+	  PREFECT_API_URL=$(API) $(VENV)/bin/prefect work-pool create $(POOL) --type process
+	PREFECT_API_URL=$(API) EGOENGINE_ROOT=$(CURDIR) $(VENV)/bin/prefect worker start --pool $(POOL)
+
+deploy: bootstrap
+	PREFECT_API_URL=$(API) EGOENGINE_ROOT=$(CURDIR) $(VENV)/bin/prefect --no-prompt deploy --all

@@ -1,0 +1,28 @@
+# Prefect deployments of EgoEngine (Prefect 3). Deploy from the repository root:
+#   make server    # terminal 1: a local Prefect server on 127.0.0.1:4200 (UI included)
+#   make worker    # terminal 2: creates the process work pool if missing, starts a worker
+#   make deploy    # registers the deployments below with the server
+# then start a conversion from the UI (Deployments -> convert/convert -> Run -> Custom run)
+# or `prefect deployment run convert/convert --param params='{"videos": [...], "store": ...}'`.
+name: egoengine
+prefect-version: 3.9.4
+
+build: null
+push: null
+
+# workers run flows from this checkout (process pool: same machine / shared file system)
+pull:
+  - prefect.deployments.steps.set_working_directory:
+      directory: "{{ $EGOENGINE_ROOT }}"
+
+deployments:
+  - name: convert
+    description: >-
+      Convert egocentric episode folders into robot demonstrations (ingest, twin, retarget,
+      solve; cached per stage in the store, one bad video fails alone).
+    entrypoint: flows/convert.py:convert
+    tags: [egoengine]
+    work_pool:
+      name: egoengine-process
+      work_queue_name: default
+    parameters: {}
