@@ -13,13 +13,12 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import cv2
 import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from engine.episode import Episode
-from engine.episode.draw import draw_skeleton
+from engine.episode.draw import draw_skeleton, put_label
 from engine.episode.video import VideoWriter
 from engine.robots.xhand import build_xhand
 
@@ -81,9 +80,6 @@ def write_overlay(ep: Episode, q_ref: dict[str, np.ndarray], path: str | Path,
                     draw_skeleton(left, kp, T, K, color=(0, 255, 0))
                     draw_skeleton(right, kp, T, K, color=(0, 160, 0))
             for img, label in ((left, "human"), (right, "retargeted XHand")):
-                cv2.putText(img, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3,
-                            cv2.LINE_AA)
-                cv2.putText(img, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                            (255, 255, 255), 1, cv2.LINE_AA)
+                put_label(img, label, (6, 16))
             vw.write(np.concatenate([left, right], axis=1))
     return path

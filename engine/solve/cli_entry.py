@@ -53,20 +53,13 @@ def write_result(problem: Problem, res: SolveResult, out: Path, cfg: EngineConfi
     return summary
 
 
-def _text(img: np.ndarray, txt: str, org: tuple[int, int], rgb: tuple[int, int, int],
-          scale: float = 0.5) -> None:
-    import cv2
-    cv2.putText(img, txt, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(img, txt, org, cv2.FONT_HERSHEY_SIMPLEX, scale, rgb, 1, cv2.LINE_AA)
-
-
 def render_preview(problem: Problem, res: SolveResult, path: Path, width: int = 480,
                    cfg: EngineConfig | None = None) -> Path:
     """An mp4 of the executed trajectory: the XHand and the simulated objects in the twin,
     green spheres at the reference object positions, the step, e_t and the verdict."""
-    import cv2
     import mujoco
 
+    from engine.episode.draw import put_label
     from engine.episode.video import VideoWriter
 
     sc = problem.scene
@@ -76,7 +69,7 @@ def render_preview(problem: Problem, res: SolveResult, path: Path, width: int = 
     cam = mujoco.MjvCamera()
     centre = problem.reference.obj_pos[0].mean(0)
     cam.lookat[:] = centre + np.array([-0.05, 0.0, 0.05])
-    cam.distance, cam.azimuth, cam.elevation = 0.95, 200.0, -32.0
+    cam.distance, cam.azimuth, cam.elevation = 1.0, 15.0, -35.0  # behind the robot
     C = res.metrics.c
     n = int(np.isfinite(res.e).sum())
     with mujoco.Renderer(m, h, width) as r, VideoWriter(path, sc.fps, width, h) as vw:
@@ -96,14 +89,14 @@ def render_preview(problem: Problem, res: SolveResult, path: Path, width: int = 
             img = np.ascontiguousarray(r.render())
             ok = res.e[t] <= C
             txt = f"{res.mode}  step {t + 1}/{res.metrics.steps}  e={res.e[t]:.2f}/{C:.1f}"
-            _text(img, txt, (8, 20), (255, 255, 255) if ok else (255, 80, 80))
+            put_label(img, txt, (8, 20), (255, 255, 255) if ok else (255, 80, 80), 0.5)
             if res.contact[t]:
-                _text(img, "grip", (8, 40), (120, 255, 120))
+                put_label(img, "grip", (8, 40), (120, 255, 120), 0.5)
             vw.write(img)
         verdict = "SUCCESS" if res.metrics.success else f"TERMINATED at {res.metrics.tau}"
         last = img.copy()
-        _text(last, verdict, (8, h - 12), (120, 255, 120) if res.metrics.success
-              else (255, 80, 80), scale=0.7)
+        put_label(last, verdict, (8, h - 12), (120, 255, 120) if res.metrics.success
+                  else (255, 80, 80), 0.7)
         for _ in range(int(sc.fps)):
             vw.write(last)
     return path
