@@ -75,8 +75,8 @@ sim:                            # the simulated twin (engine/sim, docs/solve.md)
   substeps: 10                  # physics steps per control step (control = video rate)
   solver_iterations: 20         # MuJoCo constraint solver iterations
   ls_iterations: 10             # MuJoCo line-search iterations
-  # --- object collision: convex hull of each connected mesh component ---
-  collision: hull
+  # --- object collision, per connected mesh component ---
+  collision: hull               # hull (convex hull) | box (oriented bounding box: fast MJX)
   max_hull_vertices: 48         # farthest-point subsampled hull vertices (MJX likes few)
   # --- object dynamics (not observable in a video: configurable) ---
   object_density_kg_m3: 600.0   # mass = density x hull volume

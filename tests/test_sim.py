@@ -59,6 +59,17 @@ def test_convex_parts_split_components() -> None:
                      source="bad.obj")
 
 
+def test_box_collision_fits_each_component() -> None:
+    import mujoco
+    cube = cube_object()
+    cube.tracked = True
+    sc = build_scene([cube], TABLE_Z, q_above(), FPS, SimConfig(collision="box"))
+    g = sc.model.geom("cube_col0")
+    assert g.type[0] == mujoco.mjtGeom.mjGEOM_BOX
+    assert np.allclose(np.sort(g.size), 0.025, atol=1e-6)
+    assert np.allclose(g.pos, [0, 0, 0.025], atol=1e-6)  # box centre in the object frame
+
+
 def test_classify_motion() -> None:
     cfg = SimConfig()
     still = poses_from(np.tile([0.6, 0, TABLE_Z], (20, 1)))

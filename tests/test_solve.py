@@ -111,7 +111,7 @@ def test_mjx_backend_matches_cpu() -> None:
     cube = cube_object()
     cube.tracked = True
     sc = build_scene([cube], TABLE_Z, q_above(height=0.10), FPS,
-                     SimConfig(substeps=4, robot_self_collision=False, max_hull_vertices=8))
+                     SimConfig(substeps=4, robot_self_collision=False, collision="box"))
     q = sc.qpos0[:18].copy()
     T = 12
     u = np.repeat(q[None, None], 2, 0).repeat(T, 1)

@@ -161,8 +161,9 @@ class SimConfig(BaseModel):
     substeps: Annotated[StrictInt, Field(ge=1, le=100)] = 10
     solver_iterations: Annotated[StrictInt, Field(ge=1, le=200)] = 20
     ls_iterations: Annotated[StrictInt, Field(ge=1, le=200)] = 10
-    # --- object collision geometry: convex hull of each connected mesh component ---
-    collision: Literal["hull"] = "hull"
+    # --- object collision geometry, per connected mesh component: its convex hull, or
+    # its oriented bounding box (a primitive: MJX compiles boxes far faster than meshes)
+    collision: Literal["hull", "box"] = "hull"
     max_hull_vertices: Annotated[StrictInt, Field(ge=8, le=512)] = 48
     # --- object dynamics (unknown from a video: configurable) ---
     object_density_kg_m3: PositiveFloat = 600.0

@@ -187,13 +187,21 @@ def _add_object(spec: mujoco.MjSpec, o: SimObject, cfg: SimConfig) -> list[str]:
         j.frictionloss = cfg.slide_frictionloss_n
     geoms = []
     for k, hull in enumerate(parts):
-        m = spec.add_mesh()
-        m.name = f"{o.name}_hull{k}"
-        m.uservert = np.asarray(hull.vertices, np.float32).ravel()
         g = b.add_geom()
         g.name = f"{o.name}_col{k}"
-        g.type = mujoco.mjtGeom.mjGEOM_MESH
-        g.meshname = m.name
+        if cfg.collision == "box":
+            obb = hull.bounding_box_oriented
+            T = np.asarray(obb.primitive.transform)
+            g.type = mujoco.mjtGeom.mjGEOM_BOX
+            g.size = np.maximum(np.asarray(obb.primitive.extents) / 2, 1e-4)
+            g.pos = T[:3, 3]
+            g.quat = _quat(T[:3, :3])
+        else:
+            m = spec.add_mesh()
+            m.name = f"{o.name}_hull{k}"
+            m.uservert = np.asarray(hull.vertices, np.float32).ravel()
+            g.type = mujoco.mjtGeom.mjGEOM_MESH
+            g.meshname = m.name
         g.density = cfg.object_density_kg_m3
         g.friction = [cfg.object_friction, 0.01, 0.0005]
         g.condim = 4
