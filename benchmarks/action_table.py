@@ -30,12 +30,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.suite import TASKS, prepare_case  # noqa: E402
 
 
-def _solve_case(case: str, modes: list[str], overrides: list[str], threads: int) -> list[dict]:
+def _solve_case(case: str, modes: list[str], overrides: list[str], threads: int,
+                config: str | None = None) -> list[dict]:
     from engine.config import load_config
     from engine.sim import load_problem, make_backend, make_variants
     from engine.solve import solve
 
-    cfg = load_config(None, [*overrides, f"solve.threads={threads}"])
+    cfg = load_config(config, [*overrides, f"solve.threads={threads}"])
     c = Path(case)
     pb = load_problem(c / "episode", c / "twin", c / "retarget", cfg)
     dr = cfg.solve.domain_randomization
@@ -75,6 +76,7 @@ def main(argv=None) -> int:
                     help="rollout threads per job (default: cores / jobs)")
     ap.add_argument("--json", required=True)
     ap.add_argument("--jsonl", help="also append each episode's row here as it finishes")
+    ap.add_argument("--config", help="YAML preset, e.g. configs/sim_mjx.yaml")
     ap.add_argument("overrides", nargs="*", help="config overrides key=value")
     a = ap.parse_args(argv)
     modes = a.modes.split(",")
@@ -91,7 +93,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     rows: list[dict] = []
     with ProcessPoolExecutor(a.jobs) as ex:
-        futs = {ex.submit(_solve_case, c, modes, a.overrides, threads): c for c in cases}
+        futs = {ex.submit(_solve_case, c, modes, a.overrides, threads, a.config): c for c in cases}
         for f in futs:
             for r in f.result():
                 rows.append(r)
@@ -111,7 +113,7 @@ def main(argv=None) -> int:
     out["meta"] = dict(command=" ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
                        machine=f"{platform.node()} {platform.machine()} "
                                f"{os.cpu_count()} cores", python=platform.python_version(),
-                       jobs=a.jobs, threads_per_job=threads, overrides=a.overrides,
+                       jobs=a.jobs, threads_per_job=threads, config=a.config, overrides=a.overrides,
                        total_wall_s=round(time.perf_counter() - t0, 1),
                        date=time.strftime("%Y-%m-%d %H:%M:%S"))
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)

@@ -73,13 +73,14 @@ def main(argv=None) -> int:
     ap.add_argument("--min-seconds", type=float, default=2.0)
     ap.add_argument("--max-seconds", type=float, default=1e9,
                     help="skip the remaining batch sizes once this much time is spent")
+    ap.add_argument("--config", help="YAML preset, e.g. configs/sim_mjx.yaml")
     ap.add_argument("overrides", nargs="*")
     a = ap.parse_args(argv)
 
     from engine.config import load_config
     from engine.sim import CPURollout, MJXRollout, load_problem
 
-    cfg = load_config(None, a.overrides)
+    cfg = load_config(a.config, a.overrides)
     c = Path(a.case)
     pb = load_problem(c / "episode", c / "twin", c / "retarget", cfg)
     s0 = pb.scene.initial_state()
@@ -126,7 +127,7 @@ def main(argv=None) -> int:
     out = dict(records=records, ratio_mjx_over_cpu=ratio, meta=dict(
         command=" ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), gpu=gpu,
         machine=f"{platform.node()} {platform.machine()} {os.cpu_count()} cores",
-        scene=pb.scene.info, case=c.name, overrides=a.overrides,
+        scene=pb.scene.info, case=c.name, config=a.config, overrides=a.overrides,
         date=time.strftime("%Y-%m-%d %H:%M:%S")))
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(out, indent=2) + "\n")

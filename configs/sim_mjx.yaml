@@ -1,7 +1,7 @@
 # For the MJX rollout backend (GPU workers): primitive object collision (oriented boxes per
 # mesh component), no finger-finger contacts, fewer solver iterations. MJX compiles convex
-# meshes very slowly: on the 2-core development machine one 4-sample rollout of the
-# mustard scene compiled in 285 s with hulls and 69 s with boxes (docs/benchmarks.md).
+# meshes slowly: on the 2-core development machine one 4-sample rollout of the mustard
+# scene compiled in 126 s with 16-vertex hulls and 83 s with boxes (docs/benchmarks.md).
 #   egoengine solve EPISODE --config configs/sim_mjx.yaml solve.backend=mjx
 sim:
   collision: box
