@@ -10,9 +10,10 @@ One interface, two implementations:
 
 Controls are position targets held for ``substeps`` physics steps (zero-order hold). Every
 backend reports, after each control step: the full physics state (``mjSTATE_FULLPHYSICS``),
-the tracked objects' poses (sim frame, quaternions w, x, y, z) and the thumb / other-finger
-contact flags per tracked object — all read from the scene's sensors, so both backends
-measure the same thing. Domain randomisation: ``variants`` are models of the same topology
+the tracked objects' poses (sim frame, quaternions w, x, y, z; from the scene's pose
+sensors) and the thumb / other-finger contact flags per tracked object (the CPU backend
+reads the scene's geom–geom contact sensors; MJX, whose compile time those sensors double,
+computes the same flags from its contact arrays — the agreement test compares them). Domain randomisation: ``variants`` are models of the same topology
 (mass, margin changed); ``variant`` [B] picks one per batch element.
 """
 

@@ -150,8 +150,10 @@ def solve_mpc(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     while k0 < T:
         w, h = min(W, T - k0), min(H, T - k0)
         U = nominal[k0:k0 + w].copy()
-        states = _dr_initial_states(problem, state, n_dr, cfg.domain_randomization.workspace_xy_m,
-                                    rng)
+        # workspace offsets move the objects' start only (the first chunk): later chunks
+        # start from the executed state, where an object may be in the hand
+        xy = cfg.domain_randomization.workspace_xy_m if k0 == 0 else (0.0, 0.0)
+        states = _dr_initial_states(problem, state, n_dr, xy, rng)
         best = None
         last_best = -np.inf
         it_done = 0
