@@ -109,6 +109,7 @@ solve:                          # the solvers (engine/solve, docs/solve.md)
     mimic_joint_weight_per_rad2: 0.0  # beta_q: finger joints vs retargeted
     lift_weight_per_m: 5.0      # lambda_z: (z_t - z_0) for objects the reference lifts
     lift_min_ref_m: 0.03        # "the reference lifts it" = rises at least this much
+    symmetry_tolerance_frac: 0.03   # e_R modulo the mesh's symmetry (z: spin ignored)
   mpc:                          # sampling MPC around the reference
     samples: 32                 # control sequences per iteration (nominal included)
     iterations: 6               # iterations per chunk (early stop when feasible + flat)

@@ -178,3 +178,19 @@ def test_metrics_as_in_the_appendix() -> None:
     assert agg["cost"] == pytest.approx((5000 + 300) / (100 + 300))
     assert b.as_dict()["cost"] is None and a.as_dict()["cost"] == 50.0
     assert aggregate([b])["cost"] is None
+
+
+def test_rotation_error_modulo_symmetry() -> None:
+    from engine.sim.objective import symmetric_angle
+
+    def q(R):
+        x, y, z, w = Rotation.from_matrix(R).as_quat()
+        return np.array([w, x, y, z])
+    spin = q(Rotation.from_euler("z", 1.3).as_matrix())
+    tilt = q(Rotation.from_euler("xz", [0.4, 2.0]).as_matrix())
+    ident = np.array([1.0, 0, 0, 0])
+    assert np.isclose(symmetric_angle(spin, ident, "none"), 1.3)
+    assert np.isclose(symmetric_angle(spin, ident, "z"), 0.0, atol=1e-7)  # spin unobservable
+    assert np.isclose(symmetric_angle(tilt, ident, "z"), 0.4)
+    quarter = q(Rotation.from_euler("z", np.pi / 2 + 0.1).as_matrix())
+    assert np.isclose(symmetric_angle(quarter, ident, "z4"), 0.1)

@@ -197,6 +197,9 @@ class ObjectiveConfig(BaseModel):
     mimic_joint_weight_per_rad2: NonNegFloat = 0.0  # β_q
     lift_weight_per_m: NonNegFloat = 5.0  # λ_z, applied when the reference lifts the object
     lift_min_ref_m: PositiveM = 0.03
+    # rotation error modulo the object's symmetry, detected on its mesh with this tolerance
+    # (fraction of the mesh diagonal; 0 = never symmetric)
+    symmetry_tolerance_frac: NonNegFloat = 0.03
 
     def thresholds(self) -> tuple[float, float]:
         """(position m, rotation rad) at which one error alone reaches C."""

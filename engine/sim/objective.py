@@ -1,7 +1,8 @@
 """The paper's objective (appendix "Reward design") and its evaluation metrics.
 
 Tracking error of object k at step t: e_p = ‖p̂ − p‖ (m), e_R = geodesic angle (rad);
-e_t = max_k sqrt(λ_p e_p² + λ_R e_R²) over the tracked objects. A rollout is valid up to
+e_t = max_k sqrt(λ_p e_p² + λ_R e_R²) over the tracked objects; e_R is taken modulo the
+object's symmetry (a bottle's spin about its axis is not observable in a video). A rollout is valid up to
 its first step with e_t > C (early termination); r_obj = C − e_t on valid steps.
 Optimisation adds: contact bonus (thumb and at least one other finger on a tracked
 object), lift λ_z (z_t − z_0) for objects the reference lifts, human-mimic
@@ -27,12 +28,49 @@ def quat_angle(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     return 2.0 * np.arccos(np.clip(d, -1.0, 1.0))
 
 
+def _z_axis(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = (q[..., i] for i in range(4))
+    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], -1)
+
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = (a[..., i] for i in range(4))
+    bw, bx, by, bz = (b[..., i] for i in range(4))
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw],
+                    -1)
+
+
+def symmetric_angle(q_sim: np.ndarray, q_ref: np.ndarray, symmetry: str) -> np.ndarray:
+    """Rotation error (rad) modulo the object's symmetry: ``"z"`` (a body of revolution:
+    the angle between the z axes — its spin is unobservable, and a tracker's estimate of
+    it is noise), ``"z4"`` (the least geodesic angle over quarter turns about z), else the
+    geodesic angle."""
+    if symmetry == "z":
+        d = np.sum(_z_axis(q_sim) * _z_axis(q_ref), -1)
+        return np.arccos(np.clip(d, -1.0, 1.0))
+    if symmetry == "z4":
+        out = None
+        for k in range(4):
+            h = k * np.pi / 4  # half of the k quarter turns
+            r = np.array([np.cos(h), 0.0, 0.0, np.sin(h)])
+            a = quat_angle(_qmul(q_sim, np.broadcast_to(r, q_sim.shape)), q_ref)
+            out = a if out is None else np.minimum(out, a)
+        return out
+    return quat_angle(q_sim, q_ref)
+
+
 def tracking_error(obj_pos: np.ndarray, obj_quat: np.ndarray, ref_pos: np.ndarray,
-                   ref_quat: np.ndarray, cfg: ObjectiveConfig) -> tuple[np.ndarray, ...]:
+                   ref_quat: np.ndarray, cfg: ObjectiveConfig,
+                   symmetry: list[str] | None = None) -> tuple[np.ndarray, ...]:
     """``(e [B,T], e_p [B,T,K], e_R [B,T,K])`` for simulated [B,T,K,·] vs reference
-    [T,K,·] object poses (sim frame)."""
+    [T,K,·] object poses (sim frame); ``symmetry`` per object (see
+    :func:`symmetric_angle`; default none)."""
     ep = np.linalg.norm(obj_pos - ref_pos[None], axis=-1)
-    eR = quat_angle(obj_quat, ref_quat[None])
+    K = obj_pos.shape[-2]
+    sym = symmetry or ["none"] * K
+    eR = np.stack([symmetric_angle(obj_quat[..., k, :], np.broadcast_to(
+        ref_quat[None, :, k, :], obj_quat[..., k, :].shape), sym[k]) for k in range(K)], -1)
     e = np.sqrt(cfg.lambda_p_per_m2 * ep ** 2 + cfg.lambda_r_per_rad2 * eR ** 2).max(-1)
     return e, ep, eR
 
@@ -57,13 +95,13 @@ class Score:
 
 def score(traj: Trajectory, ctrl: np.ndarray, ref_pos: np.ndarray, ref_quat: np.ndarray,
           ref_ctrl: np.ndarray, z0: np.ndarray, lift: np.ndarray, prev_ctrl: np.ndarray,
-          cfg: ObjectiveConfig) -> Score:
+          cfg: ObjectiveConfig, symmetry: list[str] | None = None) -> Score:
     """Score rollouts ``traj`` of controls ``ctrl`` [B,T,nu] against the window's object
     reference [T,K,·] and control reference ``ref_ctrl`` [T,nu]. ``z0`` [K]: the objects'
     initial heights (lift term for objects with ``lift``); ``prev_ctrl`` [nu]: the last
     executed control (smoothness at the window's first step)."""
     C = cfg.c_threshold
-    e, _, _ = tracking_error(traj.obj_pos, traj.obj_quat, ref_pos, ref_quat, cfg)
+    e, _, _ = tracking_error(traj.obj_pos, traj.obj_quat, ref_pos, ref_quat, cfg, symmetry)
     B, T = e.shape
     tau = valid_steps(e, C)
     alive = np.arange(T)[None] < tau[:, None]

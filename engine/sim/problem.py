@@ -83,7 +83,8 @@ def load_problem(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: st
         q_sim = transform_q(q_world[:n], T_sw)
         scene = build_scene(objs, float(twin["table_height_m"]), q_sim[0], ep.fps, cfg.sim,
                             side)
-        ref = make_reference(objs, q_sim, cfg.solve.objective.lift_min_ref_m)
+        ref = make_reference(objs, q_sim, cfg.solve.objective.lift_min_ref_m,
+                             cfg.solve.objective.symmetry_tolerance_frac)
         return Problem(scene, ref, ep.id, ep.meta.task, side, T_sw)
     finally:
         ep.close()

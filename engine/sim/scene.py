@@ -63,6 +63,7 @@ class Reference:
     obj_pos: np.ndarray
     obj_quat: np.ndarray
     lift: np.ndarray  # [K] bool: the reference lifts this object (lift term applies)
+    symmetry: list[str] = field(default_factory=list)  # [K] "z" | "z4" | "none"
 
     @property
     def steps(self) -> int:
@@ -359,11 +360,14 @@ def transform_q(q_world: np.ndarray, T_sim_world: np.ndarray) -> np.ndarray:
 
 
 def make_reference(scene_objects: list[SimObject], q_sim: np.ndarray,
-                   lift_min_m: float) -> Reference:
-    """The solver's reference from the objects (sim-frame poses) and ``q_sim`` [T,18]."""
+                   lift_min_m: float, symmetry_tol_frac: float = 0.03) -> Reference:
+    """The solver's reference from the objects (sim-frame poses) and ``q_sim`` [T,18];
+    each tracked object's rotational symmetry from its mesh (``mesh_symmetry``)."""
+    from engine.twin import mesh_symmetry
     tr = [o for o in scene_objects if o.tracked]
     pos = np.stack([o.poses[:, :3, 3] for o in tr], axis=1)
     quat = np.stack([np.stack([_quat(R) for R in o.poses[:, :3, :3]]) for o in tr], axis=1)
     lift = np.array([float(np.max(o.poses[:, 2, 3] - o.poses[0, 2, 3])) >= lift_min_m
                      for o in tr])
-    return Reference(np.asarray(q_sim, float), pos, quat, lift)
+    sym = [mesh_symmetry(o.mesh, symmetry_tol_frac) for o in tr]
+    return Reference(np.asarray(q_sim, float), pos, quat, lift, sym)

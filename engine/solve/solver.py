@@ -96,7 +96,7 @@ def solve_replay(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     u = ref.ctrl[1:]
     traj = backend.rollout(problem.scene.initial_state(), u[None])
     e, _, _ = tracking_error(traj.obj_pos, traj.obj_quat, ref.obj_pos[1:], ref.obj_quat[1:],
-                             cfg.objective)
+                             cfg.objective, ref.symmetry)
     m = _metrics(problem, e[0], u.shape[0], cfg)
     if progress:
         progress(u.shape[0], u.shape[0], "replay")
@@ -164,7 +164,7 @@ def solve_mpc(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
                                    variant)
             sim0 += S * n_dr * w
             s = score(traj, np.repeat(cand, n_dr, axis=0), P[k0:k0 + w], Q[k0:k0 + w],
-                      U_ref[k0:k0 + w], z0, ref.lift, prev, obj)
+                      U_ref[k0:k0 + w], z0, ref.lift, prev, obj, ref.symmetry)
             total = s.total.reshape(S, n_dr).mean(1)
             tau0 = s.tau.reshape(S, n_dr)[:, 0]
             i = int(np.argmax(total + 1e9 * (tau0 == w)))  # prefer feasible samples
