@@ -182,8 +182,8 @@ class ICPTracker:
         seed_w = T_world_cam[:3, :3] @ seed_c + T_world_cam[:3, 3]
         region = hand_mask
         if rgb is not None:
-            seg = flood_segment(rgb, depth, (u, v))
-            if seg.sum() >= self.min_points:
+            seg = self._segment(rgb, depth, camera, T_world_cam, (u, v))
+            if seg is not None:
                 region = ~seg | (hand_mask if hand_mask is not None else False)
         pts = self._candidates(depth, camera, T_world_cam, region, seed_w, self.radius * 2)
         if len(pts) < self.min_points:
@@ -193,6 +193,23 @@ class ICPTracker:
         self.pose, self.lost = T, not np.isfinite(rms)
         if rgb is not None and np.isfinite(rms):
             self._learn_colours(rgb, depth, camera, T_world_cam, hand_mask)
+
+    def _segment(self, rgb, depth, camera, T_world_cam, seed_uv,
+                 tolerances=(14, 20, 26)) -> np.ndarray | None:
+        """The prompt's colour flood fill, with the loosest colour tolerance whose region
+        still fits the object (3-D extent <= 1.2 × the mesh diagonal): shading splits an
+        object into patches (a hammer's head from its handle) at a tight tolerance, and a
+        loose one leaks into the table — the mesh's size tells them apart."""
+        best = None
+        for tol in tolerances:
+            seg = flood_segment(rgb, depth, seed_uv, colour_tol=tol)
+            if seg.sum() < self.min_points:
+                continue
+            pts, _ = backproject(depth, camera, T_world_cam, seg)
+            if len(pts) and np.linalg.norm(np.ptp(pts, axis=0)) > 2.4 * self.radius:
+                break
+            best = seg
+        return best
 
     @staticmethod
     def _bins(rgb_px: np.ndarray) -> np.ndarray:
