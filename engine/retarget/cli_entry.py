@@ -90,18 +90,14 @@ def run_retarget(episode_dir: str | Path, out_dir: str | Path,
                            f"{side}_tracked": res.tracked,
                            f"{side}_scale": np.float64(res.scale),
                            f"{side}_joint_names": np.array(res.joint_names)})
-    finally:
-        ep.close()
-    np.savez(out / NPZ_NAME, **arrays)
-    summary = dict(episode=str(ep.meta.id), fps=float(ep.fps), hands=hands,
-                   config=cfg.model_dump(mode="json"))
-    if cfg.overlay_video:
-        from .overlay import write_overlay
-        ep = read_episode(episode_dir, validate=False)
-        try:
+        np.savez(out / NPZ_NAME, **arrays)
+        summary = dict(episode=str(ep.meta.id), fps=float(ep.fps), hands=hands,
+                       config=cfg.model_dump(mode="json"))
+        if cfg.overlay_video:
+            from .overlay import write_overlay
             q = {s: arrays[f"{s}_q_ref"] for s in ep.meta.hands}
             summary["overlay"] = str(write_overlay(ep, q, out / OVERLAY_NAME))
-        finally:
-            ep.close()
+    finally:
+        ep.close()
     (out / JSON_NAME).write_text(json.dumps(summary, indent=2))
     return summary

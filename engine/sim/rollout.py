@@ -19,6 +19,7 @@ computes the same flags from its contact arrays — the agreement test compares 
 
 from __future__ import annotations
 
+import copy
 import os
 from dataclasses import dataclass
 from typing import Protocol
@@ -97,7 +98,7 @@ def make_variants(scene: SimScene, n: int, mass_scale=(1.0, 1.0), margin_m=(0.0,
     obj_bodies = [m0.body(o.name).id for o in scene.objects]
     obj_geoms = [g for g in range(m0.ngeom) if m0.geom_bodyid[g] in obj_bodies]
     for _ in range(1, n):
-        m = _copy_model(m0)
+        m = copy.deepcopy(m0)
         for b in obj_bodies:
             s = rng.uniform(*mass_scale)
             m.body_mass[b] *= s
@@ -108,11 +109,6 @@ def make_variants(scene: SimScene, n: int, mass_scale=(1.0, 1.0), margin_m=(0.0,
             m.geom_gap[g] = max(-mg, 0.0)  # negative margin: contacts only past the gap
         out.append(m)
     return out
-
-
-def _copy_model(m: mujoco.MjModel) -> mujoco.MjModel:
-    import copy
-    return copy.deepcopy(m)
 
 
 class CPURollout:
@@ -231,7 +227,7 @@ class MJXRollout:
                                        jnp.asarray(state0[:, 1 + nq:1 + nq + nv], jnp.float32),
                                        jnp.asarray(ctrl), jnp.asarray(var))
         t, q, v, sd = (np.asarray(x, np.float64) for x in (t, q, v, sd))
-        state = np.repeat(state0[:, None, :], T, axis=1).copy()
+        state = np.repeat(state0[:, None, :], T, axis=1)
         state[..., 0] = state0[:, None, 0] + t
         state[..., 1:1 + nq] = q
         state[..., 1 + nq:1 + nq + nv] = v

@@ -107,14 +107,13 @@ class SimScene:
         m = model or self.model
         d = mujoco.MjData(m)
         d.qpos[:] = self.qpos0 if qpos is None else qpos
-        d.ctrl[:] = self.qpos0[:self.nu] if self.robot_first else 0.0
+        d.ctrl[:] = self.qpos0[:self.nu]  # the robot's joints come first, in ctrl order
         mujoco.mj_forward(m, d)
         spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         s = np.empty(mujoco.mj_stateSize(m, spec))
         mujoco.mj_getState(m, d, s, spec)
         return s
 
-    robot_first: bool = True  # the robot's 18 joints are qpos[0:18], in ctrl order
 
 
 def classify_motion(poses: np.ndarray, cfg: SimConfig) -> tuple[str, np.ndarray | None,

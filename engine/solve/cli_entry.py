@@ -53,8 +53,7 @@ def write_result(problem: Problem, res: SolveResult, out: Path, cfg: EngineConfi
     return summary
 
 
-def render_preview(problem: Problem, res: SolveResult, path: Path, width: int = 480,
-                   cfg: EngineConfig | None = None) -> Path:
+def render_preview(problem: Problem, res: SolveResult, path: Path, width: int = 480) -> Path:
     """An mp4 of the executed trajectory: the XHand and the simulated objects in the twin,
     green spheres at the reference object positions, the step, e_t and the verdict."""
     import mujoco
@@ -121,6 +120,6 @@ def run_solve(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: str |
     out = Path(out_dir)
     summary = write_result(problem, res, out, cfg)
     if cfg.solve.preview:
-        render_preview(problem, res, out / PREVIEW_NAME, cfg.solve.preview_width, cfg)
+        render_preview(problem, res, out / PREVIEW_NAME, cfg.solve.preview_width)
         summary["preview"] = str(out / PREVIEW_NAME)
     return summary

@@ -160,10 +160,10 @@ def solve_mpc(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
         for it in range(mc.iterations):
             eps = _knot_noise(rng, S, w, mc.knots, sigma * mc.anneal ** it)
             cand = np.clip(U[None] + eps, sc.ctrl_low, sc.ctrl_high)
-            traj = backend.rollout(np.tile(states, (S, 1)), np.repeat(cand, n_dr, axis=0),
-                                   variant)
+            cand_dr = np.repeat(cand, n_dr, axis=0)  # sample i, copy j at i * n_dr + j
+            traj = backend.rollout(np.tile(states, (S, 1)), cand_dr, variant)
             sim0 += S * n_dr * w
-            s = score(traj, np.repeat(cand, n_dr, axis=0), P[k0:k0 + w], Q[k0:k0 + w],
+            s = score(traj, cand_dr, P[k0:k0 + w], Q[k0:k0 + w],
                       U_ref[k0:k0 + w], z0, ref.lift, prev, obj, ref.symmetry)
             total = s.total.reshape(S, n_dr).mean(1)
             tau0 = s.tau.reshape(S, n_dr)[:, 0]
