@@ -89,3 +89,22 @@ def test_non_watertight_mesh(ep, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(ep, "meshes", lambda: meshes)
     with pytest.raises(TwinError, match=ep.mesh_path(ep.task_object).name):
         build_twin(ep, max_frames=5)
+
+
+@pytest.mark.slow
+def test_partial_colour_segment_initialises_the_whole_hammer(tmp_path) -> None:
+    """hammer seed 3: the prompt's colour region holds only the metal head (the wooden
+    handle differs in colour); the depth-grown hypotheses + render-and-compare score put
+    the hammer the right way round at frame 0 (it used to lie flipped end for end)."""
+    from engine.twin.object_track import ICPTracker, rotation_error_deg
+
+    synthesize("hammer", 3, tmp_path / "h", SynthConfig(width=320, height=240, preview=False,
+                                                        write_stereo=False))
+    ep = read_episode(tmp_path / "h")
+    tr = ICPTracker(ep.meshes()["hammer"])
+    tr.table_z_m = ep.meta.extra["table_top_z_m"]
+    tr.start(ep.depth(0), ep.camera, ep.camera_poses[0], ep.gt_human_mask(0),
+             ep.prompt_point, rgb=ep.read_rgb(0))
+    gt = ep.gt_object_poses()["hammer"][0]
+    assert np.linalg.norm(tr.pose[:3, 3] - gt[:3, 3]) < 0.04
+    assert rotation_error_deg(tr.pose[:3, :3], gt[:3, :3], "none") < 10.0

@@ -63,6 +63,7 @@ class ICPTracker:
     yaw_hypotheses: int = 12
     samples: int = 4000
     init_gate_m: float = 0.06
+    free_space_m: float = 0.015
     table_z_m: float | None = None
     pose: np.ndarray | None = None
     lost: bool = True
@@ -77,6 +78,18 @@ class ICPTracker:
         self.radius = float(np.linalg.norm(self.mesh.extents) / 2)
         self.base_z = float(self.mesh.bounds[0, 2])
         self.centre_xy = self.mesh.bounds.mean(0)[:2]
+        # where on the mesh the observed points' centre may lie: the box centre, and
+        # (elongated meshes) a third of the way to either end of the longest axis — a
+        # partial segment (a hammer's head alone) sits far from the mesh's centre
+        centre = self.mesh.bounds.mean(0)
+        ext = self.mesh.extents
+        k = int(np.argmax(ext))
+        self.anchors = [centre]
+        if ext[k] > 2.0 * np.median(ext):
+            for sgn in (-1.0, 1.0):
+                a = centre.copy()
+                a[k] += sgn * ext[k] / 3
+                self.anchors.append(a)
         self._rms_hist: list[float] = []
         self.colour_bins: np.ndarray | None = None
 
@@ -117,14 +130,47 @@ class ICPTracker:
                 break
         return T, self.score(T, pts_w), n_in
 
+    def render_residual(self, T: np.ndarray, view: tuple) -> float:
+        """Render-and-compare score (metres) of T_world_obj: over the mesh's camera-facing,
+        in-image surface samples, the mean of min(|z_observed − z_sample|, ``free_space_m``);
+        samples behind something nearer (an occluder) or under the ``ignore`` mask are
+        left out, so a sample the camera sees *through* (a hammer's head placed where the
+        image shows table) costs the full ``free_space_m``. ``view`` = (depth, camera,
+        T_world_cam, ignore mask | None)."""
+        depth, camera, T_world_cam, ignore = view
+        tau = self.free_space_m
+        T_cam_obj = np.linalg.inv(T_world_cam) @ T
+        p = self.model @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
+        n = self.normals @ T_cam_obj[:3, :3].T
+        front = (np.sum(n * p, 1) < 0) & (p[:, 2] > 0.05)
+        if not front.any():
+            return tau
+        uv = camera.project(p[front])
+        H, W = depth.shape
+        u, v = np.round(uv[:, 0]), np.round(uv[:, 1])
+        inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        if not inside.any():
+            return tau
+        u, v, z = u[inside].astype(int), v[inside].astype(int), p[front][inside, 2]
+        r = depth[v, u] - z
+        ok = (depth[v, u] > 0) & (r > -tau)
+        if ignore is not None:
+            ok &= ~ignore[v, u]
+        if not ok.any():
+            return 0.0
+        return float(np.mean(np.minimum(np.abs(r[ok]), tau)))
+
     def initialise(self, pts_w: np.ndarray, T_hint: np.ndarray | None = None,
-                   on_table: bool = False) -> tuple[np.ndarray, float]:
+                   on_table: bool = False, view: tuple | None = None,
+                   score_pts: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
         """Best ICP fit over hypotheses: ``yaw_hypotheses`` upright yaws with the mesh's
         bounding-box centre at the points' median (``on_table``: and also with its base on
         the table plane), the hint's rotation at that centre, and the hint itself; the
-        lowest truncated score (:meth:`score`) wins."""
+        lowest truncated score (:meth:`score`) wins — with ``view`` plus the render-and-
+        compare score (:meth:`render_residual`), which rejects fits that explain a partial
+        segment (a hammer's head alone) with the object lying the wrong way round.
+        Returns (T, its point score, its total score)."""
         c = np.median(pts_w, 0)
-        centre = self.mesh.bounds.mean(0)
         cands = []
         for yaw in np.linspace(0, 2 * np.pi, self.yaw_hypotheses, endpoint=False):
             cands.append(Rotation.from_euler("z", yaw).as_matrix())
@@ -133,23 +179,30 @@ class ICPTracker:
         best = (None, np.inf, 0)
         starts = []
         for R in cands:
-            T = np.eye(4)
-            T[:3, :3] = R
-            T[:3, 3] = c - R @ centre
-            starts.append(T)
-            if on_table and self.table_z_m is not None:  # also: resting on the table
-                T = T.copy()
-                T[2, 3] = self.table_z_m - self.base_z
+            for anchor in self.anchors:
+                T = np.eye(4)
+                T[:3, :3] = R
+                T[:3, 3] = c - R @ anchor
                 starts.append(T)
+                if on_table and self.table_z_m is not None:  # also: resting on the table
+                    T = T.copy()
+                    T[2, 3] = self.table_z_m - self.base_z
+                    starts.append(T)
         if T_hint is not None:
             starts.append(np.asarray(T_hint, np.float64))
+        best_total = np.inf
         for T in starts:
             T, rms, n = self.icp(T, pts_w, self.iterations * 2, self.init_gate_m)
-            if n >= self.min_points and rms < best[1]:
-                best = (T, rms, n)
+            if n < self.min_points or not np.isfinite(rms):
+                continue
+            total = rms if score_pts is None else self.score(T, score_pts)
+            if view is not None:
+                total += self.render_residual(T, view)
+            if total < best_total:
+                best, best_total = (T, rms, n), total
         if best[0] is None:
-            return np.eye(4), np.inf
-        return best[0], best[1]
+            return np.eye(4), np.inf, np.inf
+        return best[0], best[1], best_total
 
     # -------------------------------------------------------------- per frame
     def _candidates(self, depth, camera, T_world_cam, hand_mask, seed_w, radius):
@@ -180,16 +233,35 @@ class ICPTracker:
             return
         seed_c = camera.unproject(np.array([u, v], float), float(np.median(zs)))
         seed_w = T_world_cam[:3, :3] @ seed_c + T_world_cam[:3, 3]
-        region = hand_mask
-        if rgb is not None:
-            seg = self._segment(rgb, depth, camera, T_world_cam, (u, v))
-            if seg is not None:
-                region = ~seg | (hand_mask if hand_mask is not None else False)
-        pts = self._candidates(depth, camera, T_world_cam, region, seed_w, self.radius * 2)
-        if len(pts) < self.min_points:
-            self.lost = True
-            return
-        T, rms = self.initialise(pts, on_table=True)
+        view = (depth, camera, T_world_cam, hand_mask)
+        seg = self._segment(rgb, depth, camera, T_world_cam, (u, v)) if rgb is not None else None
+        if seg is None:
+            pts = self._candidates(depth, camera, T_world_cam, hand_mask, seed_w,
+                                   self.radius * 2)
+            if len(pts) < self.min_points:
+                self.lost = True
+                return
+            T, rms, _ = self.initialise(pts, on_table=True, view=view)
+        else:
+            # hypotheses from the colour segment (all object, maybe only part of it) and
+            # from it grown over the table (all of the object, maybe clutter too), judged
+            # on the colour segment's points plus the render-and-compare score
+            hand = hand_mask if hand_mask is not None else False
+            col = self._candidates(depth, camera, T_world_cam, ~seg | hand, seed_w,
+                                   self.radius * 2)
+            if len(col) < self.min_points:
+                self.lost = True
+                return
+            best = self.initialise(col, on_table=True, view=view)
+            grown = self._grow_above_table(depth, camera, T_world_cam, seg)
+            if grown is not None:
+                pts = self._candidates(depth, camera, T_world_cam, ~grown | hand, seed_w,
+                                       self.radius * 2)
+                if len(pts) >= self.min_points:
+                    alt = self.initialise(pts, on_table=True, view=view, score_pts=col)
+                    if alt[2] < best[2]:
+                        best = alt
+            T, rms, _ = best
         self.pose, self.lost = T, not np.isfinite(rms)
         if rgb is not None and np.isfinite(rms):
             self._learn_colours(rgb, depth, camera, T_world_cam, hand_mask)
@@ -210,6 +282,32 @@ class ICPTracker:
                 break
             best = seg
         return best
+
+    def _grow_above_table(self, depth, camera, T_world_cam, seg,
+                          depth_jump_m: float = 0.02) -> np.ndarray | None:
+        """A colour segment smaller than the mesh (a hammer's metal head without its
+        wooden handle) grown to the pixels above the table plane that connect to it
+        without a depth jump; None when the segment already spans the mesh or there is no
+        table plane."""
+        if self.table_z_m is None:
+            return None
+        pts, _ = backproject(depth, camera, T_world_cam, seg)
+        if not len(pts) or np.linalg.norm(np.ptp(pts, axis=0)) >= 1.6 * self.radius:
+            return None
+        H, W = depth.shape
+        vv, uu = np.mgrid[0:H, 0:W]
+        pc = camera.unproject(np.stack([uu, vv], -1).astype(np.float64), depth)
+        zw = pc @ T_world_cam[2, :3] + T_world_cam[2, 3]
+        above = (depth > 0) & (zw > self.table_z_m + 0.004)
+        jump = np.zeros((H, W), bool)
+        jump[:, 1:] |= np.abs(np.diff(depth, axis=1)) > depth_jump_m
+        jump[1:, :] |= np.abs(np.diff(depth, axis=0)) > depth_jump_m
+        n, lab = cv2.connectedComponents((above & ~jump).astype(np.uint8), connectivity=4)
+        keep = np.unique(lab[seg & above])
+        keep = keep[keep > 0]
+        if not len(keep):
+            return None
+        return np.isin(lab, keep) | seg
 
     @staticmethod
     def _bins(rgb_px: np.ndarray) -> np.ndarray:
@@ -256,7 +354,7 @@ class ICPTracker:
         typical = float(np.median(self._rms_hist)) if self._rms_hist else rms
         bound = min(self.max_residual_m, max(0.002, 1.6 * typical))
         if not (rms <= bound) or n < self.min_points:
-            T2, rms2 = self.initialise(obj, T_hint=self.pose)
+            T2, rms2, _ = self.initialise(obj, T_hint=self.pose)
             reinit = True
             if rms2 < rms:
                 T, rms = T2, rms2
