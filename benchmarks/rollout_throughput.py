@@ -61,6 +61,23 @@ def _time(be, s0, u, min_s: float) -> tuple[float, int]:
             return dt / n, n
 
 
+def _write(a, records, pb, gpu, c) -> None:
+    ratio = {}
+    cpu = {r["batch"]: r["steps_per_s"] for r in records if r["backend"] == "cpu"}
+    mjx = {r["batch"]: r["steps_per_s"] for r in records if r["backend"] == "mjx"}
+    for B in sorted(set(cpu) & set(mjx)):
+        ratio[str(B)] = mjx[B] / cpu[B]
+    if cpu and mjx:
+        ratio["best_vs_best"] = max(mjx.values()) / max(cpu.values())
+    out = dict(records=records, ratio_mjx_over_cpu=ratio, meta=dict(
+        command=" ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), gpu=gpu,
+        machine=f"{platform.node()} {platform.machine()} {os.cpu_count()} cores",
+        scene=pb.scene.info, case=c.name, config=a.config, overrides=a.overrides,
+        date=time.strftime("%Y-%m-%d %H:%M:%S")))
+    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.json).write_text(json.dumps(out, indent=2) + "\n")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", required=True)
@@ -115,22 +132,10 @@ def main(argv=None) -> int:
                 rec["compile_s"] = round(compile_s, 1)
             records.append(rec)
             print(json.dumps(rec), flush=True)
+            _write(a, records, pb, gpu, c)  # partial results survive a timeout
         if backend == "cpu":
             be.close()
-    ratio = {}
-    cpu = {r["batch"]: r["steps_per_s"] for r in records if r["backend"] == "cpu"}
-    mjx = {r["batch"]: r["steps_per_s"] for r in records if r["backend"] == "mjx"}
-    for B in sorted(set(cpu) & set(mjx)):
-        ratio[str(B)] = mjx[B] / cpu[B]
-    if cpu and mjx:
-        ratio["best_vs_best"] = max(mjx.values()) / max(cpu.values())
-    out = dict(records=records, ratio_mjx_over_cpu=ratio, meta=dict(
-        command=" ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), gpu=gpu,
-        machine=f"{platform.node()} {platform.machine()} {os.cpu_count()} cores",
-        scene=pb.scene.info, case=c.name, config=a.config, overrides=a.overrides,
-        date=time.strftime("%Y-%m-%d %H:%M:%S")))
-    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.json).write_text(json.dumps(out, indent=2) + "\n")
+    _write(a, records, pb, gpu, c)
     return 0
 
 

@@ -90,9 +90,11 @@ sim:                            # the simulated twin (engine/sim, docs/solve.md)
   slide_frictionloss_n: 1.5     # dry friction of an inferred slide joint
   table_margin_m: 0.15          # table top extends this far beyond the objects
   robot_self_collision: true    # finger-finger contacts (false: faster MJX compile and run)
+  contacts: all                 # all | solver (only hand-object, hand-table, object-table/-scenery/-object)
+  cone: elliptic                # friction cone: elliptic | pyramidal
 
 solve:                          # the solvers (engine/solve, docs/solve.md)
-  mode: mpc                     # replay | mpc
+  mode: mpc                     # replay | mpc | rl | adaptive (per chunk: replay, else mpc, else rl)
   backend: cpu                  # cpu (mujoco.rollout) | mjx (jax.jit + vmap)
   threads: 0                    # CPU backend threads (0 = all cores)
   chunk_steps: 20               # H: control steps per chunk
@@ -121,6 +123,21 @@ solve:                          # the solvers (engine/solve, docs/solve.md)
     temperature: 0.1            # softmax temperature on the score / its std
     early_stop_improvement: 0.001  # relative improvement below which a feasible chunk stops
     seed: 0                     # sampling seed (results are reproducible)
+  rl:                           # residual PPO per window (brax networks + PPO loss)
+    envs: 64                    # parallel rollouts of the window per PPO iteration
+    iterations: 12              # PPO iterations per window (the budget)
+    epochs: 4                   # passes over each batch
+    minibatches: 4
+    hidden: [64, 64]            # policy and value MLP widths
+    learning_rate: 0.001
+    entropy_cost: 0.001
+    discount: 0.97
+    gae_lambda: 0.95
+    clipping_epsilon: 0.2
+    init_noise_std: 0.5         # initial policy std (residual units)
+    residual_scale: 1.0         # residual of 1 = the MPC noise std (m / rad)
+    early_stop: true            # stop once a sampled window is feasible and stops improving
+    seed: 0
   domain_randomization:         # randomised copies every sample is scored on (1 = off)
     rollouts: 1
     pair_margin_m: [0.0, 0.0]   # object geom margin U(lo, hi) (negative: a gap)

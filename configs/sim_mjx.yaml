@@ -8,3 +8,4 @@ sim:
   robot_self_collision: false
   solver_iterations: 4
   ls_iterations: 8
+  contacts: solver  # only hand-object, hand-table, object-table/-scenery/-object: 128 MJX contacts, not 192

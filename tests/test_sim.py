@@ -194,3 +194,31 @@ def test_rotation_error_modulo_symmetry() -> None:
     assert np.isclose(symmetric_angle(tilt, ident, "z"), 0.4)
     quarter = q(Rotation.from_euler("z", np.pi / 2 + 0.1).as_matrix())
     assert np.isclose(symmetric_angle(quarter, ident, "z4"), 0.1)
+
+
+def test_solver_contact_set() -> None:
+    """sim.contacts=solver: the hand touches the tracked object and the table, never the
+    floor, the fixed scenery or itself; the tracked object rests on table and scenery."""
+    cube = cube_object(lift_m=0.05)
+    cube.tracked = True
+    plate = cube_object("plate", xy=(0.45, 0.1))
+    plate.joint = "fixed"
+    sc = build_scene([cube, plate], TABLE_Z, q_above(), FPS,
+                     SimConfig(substeps=5, contacts="solver"))
+    m = sc.model
+
+    def collide(a: str, b: str) -> bool:
+        ga, gb = m.geom(a).id, m.geom(b).id
+        return bool(m.geom_contype[ga] & m.geom_conaffinity[gb]
+                    or m.geom_contype[gb] & m.geom_conaffinity[ga])
+    hand = [m.geom(int(g)).name for g in np.concatenate([sc.thumb_geoms, sc.other_geoms])]
+    cube_g, plate_g = m.geom("cube_col0").name, m.geom("plate_col0").name
+    assert all(collide(h, cube_g) and collide(h, "table") for h in hand)
+    assert not any(collide(h, plate_g) or collide(h, "floor") for h in hand)
+    assert not any(collide(a, b) for a in hand for b in hand if a != b)
+    assert collide(cube_g, "table") and collide(cube_g, plate_g)
+    assert not collide(plate_g, "table") and not collide(cube_g, "floor")
+    # the default keeps every pair (finger-finger included)
+    full = build_scene([cube, plate], TABLE_Z, q_above(), FPS, SimConfig(substeps=5)).model
+    assert full.geom_contype[full.geom("floor").id] and full.geom_conaffinity[
+        full.geom(hand[0]).id] & full.geom_contype[full.geom(hand[1]).id]

@@ -177,6 +177,12 @@ class SimConfig(BaseModel):
     slide_frictionloss_n: NonNegFloat = 1.5
     table_margin_m: PositiveM = 0.15
     robot_self_collision: StrictBool = True  # finger-finger contacts (off: faster MJX)
+    # "all": every geom pair whose bits match collides (floor, scenery, fingers on the
+    # table); "solver": only the pairs the objective needs — hand-tracked object, hand-table,
+    # tracked object-table / -scenery / -object — no floor, no finger-finger (MJX allocates
+    # contacts for every candidate pair, so this shrinks its constraint problem)
+    contacts: Literal["all", "solver"] = "all"
+    cone: Literal["elliptic", "pyramidal"] = "elliptic"  # friction cone (MJX: pyramidal is cheaper)
 
 
 class ObjectiveConfig(BaseModel):
@@ -226,6 +232,30 @@ class MPCConfig(BaseModel):
     seed: StrictInt = 0
 
 
+class RLConfig(BaseModel):
+    """Residual PPO per window (brax's PPO networks and loss): ``envs`` parallel rollouts
+    of the window from the chunk's start state for ``iterations`` PPO iterations; the
+    policy outputs a residual in [-1, 1] per actuator, scaled by ``residual_scale`` × the
+    MPC noise (metres / radians) and added to the nominal controls."""
+
+    model_config = SECTION_CONFIG
+
+    envs: Annotated[StrictInt, Field(ge=2, le=65536)] = 64
+    iterations: Annotated[StrictInt, Field(ge=1, le=10000)] = 12
+    epochs: Annotated[StrictInt, Field(ge=1, le=64)] = 4
+    minibatches: Annotated[StrictInt, Field(ge=1, le=256)] = 4
+    hidden: tuple[Annotated[StrictInt, Field(ge=1, le=4096)], ...] = (64, 64)
+    learning_rate: PositiveFloat = 1e-3
+    entropy_cost: NonNegFloat = 1e-3
+    discount: Annotated[StrictFloat, Field(gt=0, le=1)] = 0.97
+    gae_lambda: Annotated[StrictFloat, Field(gt=0, le=1)] = 0.95
+    clipping_epsilon: PositiveFloat = 0.2
+    init_noise_std: PositiveFloat = 0.5
+    residual_scale: PositiveFloat = 1.0
+    early_stop: StrictBool = True  # stop once a sampled window is feasible and stops improving
+    seed: StrictInt = 0
+
+
 class DomainRandConfig(BaseModel):
     """Randomised copies each sample is scored on (mean score); ``rollouts: 1`` = off."""
 
@@ -242,13 +272,14 @@ class SolveConfig(BaseModel):
 
     model_config = SECTION_CONFIG
 
-    mode: Literal["replay", "mpc"] = "mpc"
+    mode: Literal["replay", "mpc", "rl", "adaptive"] = "mpc"
     backend: Literal["cpu", "mjx"] = "cpu"
     threads: Annotated[StrictInt, Field(ge=0, le=512)] = 0  # CPU backend; 0 = all cores
     chunk_steps: Annotated[StrictInt, Field(ge=1, le=1000)] = 20
     window_chunks: Annotated[StrictInt, Field(ge=1, le=8)] = 2
     objective: ObjectiveConfig = Field(default_factory=ObjectiveConfig)
     mpc: MPCConfig = Field(default_factory=MPCConfig)
+    rl: RLConfig = Field(default_factory=RLConfig)
     domain_randomization: DomainRandConfig = Field(default_factory=DomainRandConfig)
     preview: StrictBool = True
     preview_width: EvenPx = 480

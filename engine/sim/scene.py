@@ -211,6 +211,30 @@ def _add_object(spec: mujoco.MjSpec, o: SimObject, cfg: SimConfig) -> list[str]:
     return geoms
 
 
+# contact bits of sim.contacts="solver" (a pair collides when ct1 & ca2 or ct2 & ca1)
+_TABLE, _TRACKED, _HAND, _SCENERY = 1, 2, 4, 8
+
+
+def _solver_contacts(spec: mujoco.MjSpec, floor, hand_geoms: list[str],
+                     objects: list[SimObject], obj_geoms: dict[str, list[str]]) -> None:
+    """Restrict collisions to hand-tracked object, hand-table, tracked object-table /
+    -scenery / -tracked object (and a moving untracked object-table / -object)."""
+    floor.contype = floor.conaffinity = 0
+    t = spec.geom("table")
+    t.contype, t.conaffinity = _TABLE, 0
+    for g in hand_geoms:
+        spec.geom(g).contype, spec.geom(g).conaffinity = _HAND, _TABLE
+    for o in objects:
+        for g in obj_geoms[o.name]:
+            geom = spec.geom(g)
+            if o.tracked:
+                geom.contype = _TRACKED
+                geom.conaffinity = _TABLE | _TRACKED | _HAND | _SCENERY
+            else:
+                geom.contype = _SCENERY
+                geom.conaffinity = 0 if o.joint == "fixed" else _TABLE | _SCENERY
+
+
 def _contact_sensor(spec: mujoco.MjSpec, name: str, g1: str, g2: str) -> None:
     s = spec.add_sensor()
     s.name = name
@@ -237,7 +261,8 @@ def build_scene(objects: list[SimObject], table_height_m: float, q0: np.ndarray,
     spec.compiler.degree = False
     spec.option.timestep = 1.0 / (fps * cfg.substeps)
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.cone = (mujoco.mjtCone.mjCONE_ELLIPTIC if cfg.cone == "elliptic"
+                        else mujoco.mjtCone.mjCONE_PYRAMIDAL)
     spec.option.iterations = cfg.solver_iterations
     spec.option.ls_iterations = cfg.ls_iterations
     spec.visual.global_.offwidth = 1280
@@ -269,6 +294,8 @@ def build_scene(objects: list[SimObject], table_height_m: float, q0: np.ndarray,
     _add_table(spec, objects, table_height_m, cfg)
     obj_geoms = {o.name: _add_object(spec, o, cfg) for o in objects}
     tracked = [o.name for o in objects if o.tracked]
+    if cfg.contacts == "solver":
+        _solver_contacts(spec, floor, names.collision_geoms, objects, obj_geoms)
     for o in objects:
         if o.tracked:
             for kind in ("pos", "quat"):
