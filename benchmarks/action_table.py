@@ -25,6 +25,8 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.suite import TASKS, prepare_case  # noqa: E402
@@ -49,10 +51,28 @@ def _solve_case(case: str, modes: list[str], overrides: list[str], threads: int,
         res = solve(pb, be, cfg.solve, mode=mode)
         m = res.metrics.as_dict()
         m.update(case=c.name, task=pb.task, mode=mode, wall_s=time.perf_counter() - t0,
-                 chunks=len(res.chunks))
+                 chunks=len(res.chunks), chunk_log=_chunk_log(res))
         out.append(m)
         if hasattr(be, "close"):
             be.close()
+    return out
+
+
+def _chunk_log(res) -> list[dict]:
+    """Per committed chunk: the mode chosen, the modes tried, the simulator steps spent so
+    far and the evaluation reward Σ (C − e_t) so far (for the timeline / cost plots)."""
+    C = res.metrics.c
+    e = np.nan_to_num(res.e, nan=np.inf)
+    out, sim, k = [], 0, 0
+    for ch in res.chunks:
+        spent = ch.get("sim_steps")
+        sim += sum(spent.values()) if isinstance(spent, dict) else ch["steps"]
+        k = ch["start"] + ch["steps"]
+        r = float(np.sum(np.where(e[:min(k, res.metrics.tau)] <= C,
+                                  C - e[:min(k, res.metrics.tau)], 0.0)))
+        out.append(dict(start=ch["start"], mode=ch["mode"], tried=ch.get("tried", [ch["mode"]]),
+                        feasible=ch.get("feasible", True), sim_steps=int(sim),
+                        reward_sum=round(r, 4)))
     return out
 
 

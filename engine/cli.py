@@ -89,14 +89,18 @@ def build_parser() -> argparse.ArgumentParser:
         _add_config_args(p)
         p.set_defaults(func=cmd_twin if name == "twin" else cmd_retarget)
 
-    p = sub.add_parser("solve", help="solve an episode in simulation (replay or MPC)",
+    p = sub.add_parser("solve", help="solve an episode in simulation (replay, MPC, RL, adaptive)",
                        description="Turn the retargeted reference into an executable robot "
                        "trajectory in the simulated twin. Reads the twin and retarget "
                        "artifacts; writes solve.npz, solve.json (SR, Step, Reward, Cost) and "
                        "preview.mp4 (docs/solve.md).")
     p.add_argument("episode", metavar="EPISODE", help="episode folder")
-    p.add_argument("--mode", choices=("replay", "mpc"),
-                   help="solver mode (default: solve.mode of the config, mpc)")
+    p.add_argument("--mode", choices=("replay", "mpc", "rl", "adaptive"),
+                   help="solver mode (default: solve.mode of the config, mpc); adaptive: per "
+                   "chunk replay, else MPC, else RL")
+    p.add_argument("--checkpoint", metavar="DIR",
+                   help="chunk checkpoints of MPC / RL / adaptive (default: OUT/.chunks; a "
+                   "killed solve started again resumes after its last committed chunk)")
     p.add_argument("--twin", metavar="DIR", help="twin artifacts (default: EPISODE/../<id>_twin)")
     p.add_argument("--retarget", metavar="DIR",
                    help="retarget artifacts (default: EPISODE/../<id>_retarget)")
@@ -354,7 +358,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
     def run(cfg, out):
         try:
-            return run_solve(ep, twin, ret, out, cfg, mode=args.mode, progress=progress)
+            return run_solve(ep, twin, ret, out, cfg, mode=args.mode, progress=progress,
+                             checkpoint=args.checkpoint or Path(out) / ".chunks")
         finally:
             progress.close()
 

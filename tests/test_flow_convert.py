@@ -230,31 +230,29 @@ def test_engine_and_cli_import_without_prefect() -> None:
 
 
 def test_kill9_mid_conversion_then_resume(sources: dict[str, Path], tmp_path: Path) -> None:
-    """A real ``egoengine convert`` process killed with SIGKILL while solve runs: nothing
-    committed is lost or half-written; the re-run finds ingest/twin/retarget Cached and runs
-    only solve."""
+    """A real ``egoengine convert`` process killed with SIGKILL while solve runs (after
+    its first committed chunk): nothing committed is lost or half-written; the re-run finds
+    ingest/twin/retarget Cached and runs only solve, from its last committed chunk."""
     import os
     import signal
     import time
 
     ep = copy(sources["mustard"], tmp_path / "ep")
     store = tmp_path / "store"
-    slow = ["solve.mode=mpc", "solve.mpc.samples=64", "solve.mpc.iterations=6",
+    slow = ["solve.mode=mpc", "solve.mpc.samples=32", "solve.mpc.iterations=4",
             "solve.mpc.early_stop_improvement=0.0", "solve.preview=false",
             "retarget.overlay_video=false"]
     cmd = [sys.executable, "-m", "engine.cli", "convert", str(ep), "--store", str(store),
            "--retries", "0", "--json", *slow]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True)
-    retarget_dir = store / "artifacts" / "retarget"
+    solve_dir = store / "artifacts" / "solve"
     deadline = time.monotonic() + 600
     try:
-        while not any((p / MANIFEST).is_file() for p in retarget_dir.glob("*")
-                      if not p.name.startswith(".")):
+        while not list(solve_dir.glob(".work-*/chunks.npz")):  # a chunk is committed
             assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "retarget never committed"
-            time.sleep(0.05)
-        time.sleep(1.0)  # solve is now at work
+            assert time.monotonic() < deadline, "solve never committed a chunk"
+            time.sleep(0.02)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)  # the CLI and Prefect's temporary server
         proc.wait()
@@ -264,10 +262,11 @@ def test_kill9_mid_conversion_then_resume(sources: dict[str, Path], tmp_path: Pa
     assert all(len(v) == 1 for v in committed.values()), committed
     for stage, (key,) in committed.items():
         assert artifacts.lookup(stage, key) is not None  # complete, manifest-last
-    solve_dir = store / "artifacts" / "solve"
     assert not [p for p in solve_dir.glob("*") if not p.name.startswith(".")]  # nothing half-done
 
-    state, rows = run([ep], store, *slow[:2], "solve.mpc.iterations=1")
-    # the re-run's solve config differs only to finish quickly: the stages before it match
+    state, rows = run([ep], store, *slow)
     assert rows["ep"]["stages"] == {**all_("Cached"), "solve": "Completed"}
     assert {s: [rows["ep"]["keys"][s]] for s in committed} == committed
+    summary = artifacts.lookup("solve", rows["ep"]["keys"]["solve"])["summary"]
+    assert summary["resumed_at"] >= 20  # the committed chunks were not solved again
+    assert not list(solve_dir.glob(".work-*"))  # the checkpoint is gone once committed

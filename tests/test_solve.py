@@ -111,7 +111,8 @@ def test_mjx_backend_matches_cpu() -> None:
     cube = cube_object()
     cube.tracked = True
     sc = build_scene([cube], TABLE_Z, q_above(height=0.10), FPS,
-                     SimConfig(substeps=4, robot_self_collision=False, collision="box"))
+                     SimConfig(substeps=4, robot_self_collision=False, collision="box",
+                               contacts="solver"))  # the MJX preset's contact set
     q = sc.qpos0[:18].copy()
     T = 12
     u = np.repeat(q[None, None], 2, 0).repeat(T, 1)
@@ -141,3 +142,81 @@ def test_real_transfer_preset_scores_randomised_copies(case) -> None:
     assert res.metrics.sim_steps == 4 * 8 * 20
     assert len(res.chunks) == 1 and res.chunks[0]["window"] == 20
     be.close()
+
+
+RL_SMALL = ("solve.rl.envs=8", "solve.rl.iterations=2", "solve.rl.minibatches=2",
+            "solve.rl.epochs=2", "solve.rl.hidden=[16,16]")
+
+
+def test_rl_and_adaptive_modes_count_every_step(case) -> None:
+    cfg = _cfg(*RL_SMALL)
+    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
+                      cfg, max_steps=STEPS)
+    be = CPURollout(pb.scene, threads=2)
+    for mode in ("rl", "adaptive"):
+        n0 = be.steps_simulated
+        res = solve(pb, be, cfg.solve, mode=mode)
+        assert res.mode == mode and res.chunks
+        assert res.metrics.sim_steps == be.steps_simulated - n0
+        assert res.metrics.sim_steps == sum(sum(c["sim_steps"].values()) for c in res.chunks)
+        for c in res.chunks:
+            ladder = ["rl"] if mode == "rl" else ["replay", "mpc", "rl"]
+            assert c["tried"] == ladder[:len(c["tried"])] and c["mode"] in c["tried"]
+            # a cheaper mode that made the window feasible stops the ladder there
+            assert c["tried"][-1] == c["mode"] or not c["feasible"]
+        if mode == "rl":
+            # envs × window steps per iteration + the mean policy's rollout
+            c = res.chunks[0]
+            assert c["sim_steps"]["rl"] == c["window"] * (8 * c["iterations"] + 1)
+    be.close()
+
+
+def test_killed_solve_resumes_at_its_last_chunk(tmp_path) -> None:
+    """A real ``egoengine solve --mode adaptive`` killed with SIGKILL after a committed
+    chunk resumes there and, seeded, ends with the same result as an uninterrupted run."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from engine.solve.checkpoint import FILE
+
+    ep = tmp_path / "ep"
+    synthesize("mustard", 0, ep, SynthConfig(width=96, height=72, preview=False,
+                                             write_stereo=False, write_object_poses=True),
+               seconds=5.7)
+    write_twin(build_twin(read_episode(ep)), tmp_path / "ep_twin")
+    run_retarget(ep, tmp_path / "ep_retarget", validate=False)
+    ov = ["solve.mpc.samples=8", "solve.mpc.iterations=2", "solve.threads=1",
+          "solve.preview=false", *RL_SMALL]
+    repo = Path(__file__).resolve().parents[1]
+
+    def cmd(out):
+        return [sys.executable, "-m", "engine.cli", "solve", str(ep), "--mode", "adaptive",
+                "--out", str(out), *ov]
+    ref_out, out = tmp_path / "uninterrupted", tmp_path / "killed"
+    subprocess.run(cmd(ref_out), cwd=repo, check=True, capture_output=True, timeout=600)
+    proc = subprocess.Popen(cmd(out), cwd=repo, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    ck = out / ".chunks" / FILE
+    deadline = time.monotonic() + 300
+    try:
+        while not ck.exists():
+            assert proc.poll() is None, "the solve ended before its first checkpoint"
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert not (out / "solve.json").exists()
+    subprocess.run(cmd(out), cwd=repo, check=True, capture_output=True, timeout=600)
+    a = json.loads((ref_out / "solve.json").read_text())
+    b = json.loads((out / "solve.json").read_text())
+    assert a["resumed_at"] is None and b["resumed_at"] and b["resumed_at"] >= 20
+    assert not (out / ".chunks").exists()  # removed once the result is written
+    for k in ("tau", "reward", "sim_steps", "chunk_modes"):
+        assert a[k] == b[k], k
+    with np.load(ref_out / "solve.npz") as za, np.load(out / "solve.npz") as zb:
+        np.testing.assert_array_equal(za["ctrl"], zb["ctrl"])
+        np.testing.assert_array_equal(za["object_pos_m"], zb["object_pos_m"])

@@ -1,9 +1,9 @@
 """Engine configuration: pydantic models, YAML presets in ``configs/``, dotted overrides."""
 
 from .loader import ConfigError, config_hash, dump_config, load_config, parse_value
-from .models import (DomainRandConfig, EngineConfig, MPCConfig, ObjectiveConfig,
+from .models import (DomainRandConfig, EngineConfig, MPCConfig, ObjectiveConfig, RLConfig,
                      RetargetConfig, SimConfig, SolveConfig, SynthConfig, TwinConfig)
 
-__all__ = ["ConfigError", "DomainRandConfig", "EngineConfig", "MPCConfig", "ObjectiveConfig",
+__all__ = ["ConfigError", "DomainRandConfig", "EngineConfig", "MPCConfig", "ObjectiveConfig", "RLConfig",
            "RetargetConfig", "SimConfig", "SolveConfig", "SynthConfig", "TwinConfig",
            "config_hash", "dump_config", "load_config", "parse_value"]

@@ -31,12 +31,13 @@ def draw_skeleton(img: np.ndarray, kp_world: np.ndarray, T_world_cam: np.ndarray
 
 
 def put_label(img: np.ndarray, text: str, org: tuple[int, int],
-              rgb: tuple[int, int, int] = (255, 255, 255), scale: float = 0.45) -> None:
+              rgb: tuple[int, int, int] = (255, 255, 255), scale: float = 0.45,
+              shadow: bool = True) -> None:
     """Text readable on any background: a one-pixel black shadow on four sides, then the
     text (same thickness, so the glyphs line up; Hershey glyph advances grow with
-    thickness)."""
+    thickness). ``shadow=False``: plain text (plots on white)."""
     x, y = org
-    for dx, dy in ((-1, 0), (1, 0), (0, -1), (0, 1), (1, 1)):
+    for dx, dy in ((-1, 0), (1, 0), (0, -1), (0, 1), (1, 1)) if shadow else ():
         cv2.putText(img, text, (x + dx, y + dy), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1,
                     cv2.LINE_AA)
     cv2.putText(img, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale, rgb, 1, cv2.LINE_AA)

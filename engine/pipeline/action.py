@@ -36,8 +36,10 @@ def _retarget(ctx: StageContext) -> dict[str, Any]:
 def _solve(ctx: StageContext) -> dict[str, Any]:
     from engine.solve.cli_entry import run_solve
     assert isinstance(ctx.config, EngineConfig)
+    # chunk checkpoints live beside the artifact under the stage key: a killed solve
+    # resumes after its last committed chunk (run_solve removes them once written)
     s = run_solve(ctx.input_dir("episode"), ctx.input_dir("twin"), ctx.input_dir("retarget"),
-                  ctx.out_dir, ctx.config)
+                  ctx.out_dir, ctx.config, checkpoint=ctx.work_dir)
     s.pop("chunks", None)  # the manifest keeps numbers; solve.json keeps the chunks
     s.pop("preview", None)
     s.pop("config", None)
@@ -62,5 +64,5 @@ TWIN = Stage(name="twin", version="1", run=_twin, config_section="twin",
              inputs=("episode", "ingest"), permanent_errors=_errors("twin"))
 RETARGET = Stage(name="retarget", version="1", run=_retarget, config_section="retarget",
                  inputs=("episode", "ingest", "twin"), permanent_errors=_errors("retarget"))
-SOLVE = Stage(name="solve", version="1", run=_solve, config_section=("sim", "solve"),
+SOLVE = Stage(name="solve", version="2", run=_solve, config_section=("sim", "solve"),
               inputs=("episode", "twin", "retarget"), permanent_errors=_errors("sim"))

@@ -94,6 +94,11 @@ class StageContext:
     out_dir: Path
     artifacts: ArtifactStore
 
+    @property
+    def work_dir(self) -> Path:
+        """Scratch folder that survives a killed run of this key (resume state)."""
+        return self.artifacts.work_dir(self.stage.name, self.key)
+
     def input_dir(self, name: str) -> Path:
         """Folder of input ``name``: the source folder, or the upstream artifact's folder."""
         value = self.inputs[name]

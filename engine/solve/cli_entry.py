@@ -14,6 +14,7 @@ robot in the twin (see :func:`render_preview`).
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -103,9 +104,12 @@ def render_preview(problem: Problem, res: SolveResult, path: Path, width: int = 
 
 def run_solve(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: str | Path,
               out_dir: str | Path, cfg: EngineConfig | None = None, mode: str | None = None,
-              progress: Progress | None = None, max_steps: int | None = None) -> dict:
+              progress: Progress | None = None, max_steps: int | None = None,
+              checkpoint: str | Path | None = None) -> dict:
     """Load the problem, solve it with ``mode`` (default ``cfg.solve.mode``) and write
-    ``solve.npz``, ``solve.json`` and (``cfg.solve.preview``) ``preview.mp4``."""
+    ``solve.npz``, ``solve.json`` and (``cfg.solve.preview``) ``preview.mp4``. With
+    ``checkpoint`` (a folder) a chunked solve saves itself after every committed chunk,
+    resumes from there when started again, and removes the folder once written."""
     cfg = cfg or EngineConfig()
     problem = load_problem(episode_dir, twin_dir, retarget_dir, cfg, max_steps=max_steps)
     dr = cfg.solve.domain_randomization
@@ -113,7 +117,7 @@ def run_solve(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: str |
                              seed=cfg.solve.mpc.seed)
     backend = make_backend(problem.scene, cfg.solve.backend, cfg.solve.threads, variants)
     try:
-        res = solve(problem, backend, cfg.solve, progress, mode=mode)
+        res = solve(problem, backend, cfg.solve, progress, mode=mode, checkpoint=checkpoint)
     finally:
         if hasattr(backend, "close"):
             backend.close()
@@ -122,4 +126,6 @@ def run_solve(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: str |
     if cfg.solve.preview:
         render_preview(problem, res, out / PREVIEW_NAME, cfg.solve.preview_width)
         summary["preview"] = str(out / PREVIEW_NAME)
+    if checkpoint is not None:
+        shutil.rmtree(checkpoint, ignore_errors=True)
     return summary

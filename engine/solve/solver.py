@@ -1,4 +1,5 @@
-"""Replay and MPC solvers over chunks of the reference (paper §3.2.2, appendix).
+"""Replay, MPC, RL and adaptive solvers over chunks of the reference (paper §3.2.2,
+appendix).
 
 Time indexing: the reference has frames 0..T (``Reference.ctrl`` [T+1, nu]); the robot
 starts at frame 0 and control step k (k = 0..T−1) applies the target of frame k+1 and is
@@ -13,6 +14,12 @@ scored against the object reference of frame k+1. A solve therefore has T contro
   early stop once the best sample is feasible over the window and stops improving. The
   chunk executes the first H steps of the best sample; the rest of the window warm-starts
   the next chunk. An infeasible chunk ends the episode at its termination step.
+* RL: the same chunk loop with a residual PPO policy per window (engine/solve/rl.py).
+* Adaptive: per chunk Replay, else MPC, else RL over the window — the first mode that makes
+  the window feasible is committed; every chunk starts again from Replay.
+
+The chunk loop (:func:`solve_chunked`) checkpoints itself after every committed chunk
+when given a folder and resumes from it (engine/solve/checkpoint.py).
 
 Every simulator (control) step spent is counted: all samples, all DR copies, every
 iteration — the Cost metric of the appendix.
@@ -23,6 +30,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -48,10 +56,12 @@ class SolveResult:
     metrics: EpisodeMetrics
     chunks: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
+    resumed_at: int | None = None  # control step a checkpointed solve resumed from
 
     def summary(self) -> dict:
         d = self.metrics.as_dict()
-        d.update(mode=self.mode, wall_s=round(self.wall_s, 3), chunks=self.chunks)
+        d.update(mode=self.mode, wall_s=round(self.wall_s, 3), resumed_at=self.resumed_at,
+                 chunk_modes=[c["mode"] for c in self.chunks], chunks=self.chunks)
         return d
 
 
@@ -123,107 +133,241 @@ def _dr_initial_states(problem: Problem, state0: np.ndarray, n_dr: int, xy: tupl
     return out
 
 
-def solve_mpc(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
-              progress: Progress | None = None) -> SolveResult:
-    """Chunked sampling MPC (module docs)."""
-    t_start = time.perf_counter()
-    sc, ref, mc = problem.scene, problem.reference, cfg.mpc
-    obj = cfg.objective
-    U_ref = ref.ctrl[1:]
-    P, Q = ref.obj_pos[1:], ref.obj_quat[1:]
-    T, nu = U_ref.shape
-    H, W = cfg.chunk_steps, cfg.chunk_steps * cfg.window_chunks
-    n_dr = cfg.domain_randomization.rollouts
-    S = mc.samples
-    rng = np.random.default_rng(mc.seed)
-    sigma = _noise_sigma(nu, cfg)
-    z0 = ref.obj_pos[0, :, 2]
-    state = sc.initial_state()
-    prev = ref.ctrl[0]
-    nominal = U_ref.copy()
+@dataclass
+class WindowPlan:
+    """What one mode found for the window starting at a chunk boundary: the control
+    sequence [w, nu], its rollout (copy 0 of the DR copies), tracking error [w], valid
+    steps τ, score and whether the window is feasible (τ = w on copy 0)."""
+
+    mode: str
+    ctrl: np.ndarray
+    traj: object
+    e: np.ndarray
+    tau: int
+    total: float
+    feasible: bool
+    sim_steps: int
+    info: dict = field(default_factory=dict)
+
+    def key(self) -> tuple:
+        return (self.feasible, self.tau, self.total)
+
+
+@dataclass
+class Window:
+    """The search problem of one chunk: start ``k0``, length ``w``, DR start states
+    [n_dr, nstate], the nominal controls [w, nu], the last executed control."""
+
+    k0: int
+    w: int
+    states: np.ndarray
+    nominal: np.ndarray
+    prev: np.ndarray
+    obj_pos: np.ndarray  # [K, 3] tracked objects at the window start (copy 0), m
+    obj_quat: np.ndarray  # [K, 4] w, x, y, z
+
+
+class _Ctx:
+    """Per-solve constants the window planners share."""
+
+    def __init__(self, problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
+                 rng: np.random.Generator) -> None:
+        ref = problem.reference
+        self.problem, self.backend, self.cfg, self.rng = problem, backend, cfg, rng
+        self.sc = problem.scene
+        self.U_ref = ref.ctrl[1:]
+        self.P, self.Q = ref.obj_pos[1:], ref.obj_quat[1:]
+        self.z0 = ref.obj_pos[0, :, 2]
+        self.n_dr = cfg.domain_randomization.rollouts
+        self.sigma = _noise_sigma(self.U_ref.shape[1], cfg)
+        self.rl_agent = None  # warm-started from window to window (RL mode)
+
+    def score(self, traj, ctrl: np.ndarray, win: Window):
+        k0, w = win.k0, win.w
+        ref = self.problem.reference
+        return score(traj, ctrl, self.P[k0:k0 + w], self.Q[k0:k0 + w], self.U_ref[k0:k0 + w],
+                     self.z0, ref.lift, win.prev, self.cfg.objective, ref.symmetry)
+
+
+def plan_replay(ctx: _Ctx, win: Window) -> WindowPlan:
+    """The nominal controls, rolled once on every DR copy."""
+    n_dr = ctx.n_dr
+    cand = np.repeat(win.nominal[None], n_dr, axis=0)
+    traj = ctx.backend.rollout(win.states, cand, np.arange(n_dr))
+    s = ctx.score(traj, cand, win)
+    tau0 = int(s.tau[0])
+    return WindowPlan("replay", win.nominal.copy(), traj.take(0), s.e[0], tau0,
+                      float(s.total.mean()), tau0 == win.w, n_dr * win.w)
+
+
+def plan_mpc(ctx: _Ctx, win: Window) -> WindowPlan:
+    """Sampling search around the nominal (module docs)."""
+    mc, sc, n_dr, rng = ctx.cfg.mpc, ctx.sc, ctx.n_dr, ctx.rng
+    S, w = mc.samples, win.w
     variant = np.tile(np.arange(n_dr), S)  # sample i, copy j at i * n_dr + j
-    sim0 = 0
-    out_ctrl, out_q, out_p, out_quat, out_e, out_c = [], [], [], [], [], []
-    chunks: list[dict] = []
-    tau_fail = None
-    k0 = 0
-    while k0 < T:
+    U = win.nominal.copy()
+    best: WindowPlan | None = None
+    last_best = -np.inf
+    sim = it_done = 0
+    for it in range(mc.iterations):
+        eps = _knot_noise(rng, S, w, mc.knots, ctx.sigma * mc.anneal ** it)
+        cand = np.clip(U[None] + eps, sc.ctrl_low, sc.ctrl_high)
+        cand_dr = np.repeat(cand, n_dr, axis=0)
+        traj = ctx.backend.rollout(np.tile(win.states, (S, 1)), cand_dr, variant)
+        sim += S * n_dr * w
+        s = ctx.score(traj, cand_dr, win)
+        total = s.total.reshape(S, n_dr).mean(1)
+        tau0 = s.tau.reshape(S, n_dr)[:, 0]
+        i = int(np.argmax(total + 1e9 * (tau0 == w)))  # prefer feasible samples
+        if best is None or (tau0[i] == w, total[i]) > (best.feasible, best.total):
+            best = WindowPlan("mpc", cand[i], traj.take(int(i * n_dr)), s.e[i * n_dr],
+                              int(tau0[i]), float(total[i]), bool(tau0[i] == w), 0,
+                              dict(best_iteration=it))
+        it_done = it + 1
+        z = (total - total.max()) / (mc.temperature * (total.std() + 1e-9))
+        wgt = np.exp(z)
+        wgt /= wgt.sum()
+        U = np.einsum("s,stu->tu", wgt, cand)
+        if best.feasible and best.total - last_best <= \
+                mc.early_stop_improvement * max(abs(best.total), 1.0):
+            break
+        last_best = max(last_best, best.total)
+    best.sim_steps = sim
+    best.info["iterations"] = it_done
+    return best
+
+
+def plan_rl(ctx: _Ctx, win: Window) -> WindowPlan:
+    """Residual PPO over the window (engine/solve/rl.py), warm-started from the last."""
+    from .rl import train_window
+    return train_window(ctx, win)
+
+
+PLANNERS = {"replay": plan_replay, "mpc": plan_mpc, "rl": plan_rl}
+MODE_LADDER = {"mpc": ("mpc",), "rl": ("rl",), "adaptive": ("replay", "mpc", "rl")}
+
+
+def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
+                  progress: Progress | None = None, mode: str = "mpc",
+                  checkpoint: str | Path | None = None) -> SolveResult:
+    """Chunks of H steps; per chunk the modes of ``MODE_LADDER[mode]`` are tried in order
+    over the window of ``window_chunks`` chunks from the executed state, stopping at the
+    first that makes the whole window feasible (adaptive: Replay, then MPC, then RL —
+    every chunk starts again from the cheapest); the chunk executes the first H steps of
+    the best plan, the rest of its window warm-starts the next chunk. An infeasible chunk
+    ends the episode at its termination step. With ``checkpoint`` (a directory), the solve
+    is saved after every committed chunk and resumed from there (module docs)."""
+    from .checkpoint import ChunkCheckpoint
+
+    t_start = time.perf_counter()
+    sc, ref, obj = problem.scene, problem.reference, cfg.objective
+    T = ref.steps - 1
+    H, W = cfg.chunk_steps, cfg.chunk_steps * cfg.window_chunks
+    ctx = _Ctx(problem, backend, cfg, np.random.default_rng(cfg.mpc.seed))
+    st = dict(k0=0, state=sc.initial_state(), prev=ref.ctrl[0], nominal=ctx.U_ref.copy(),
+              sim=0, tau_fail=None, chunks=[], out={k: [] for k in
+                                                    ("ctrl", "q", "p", "quat", "e", "c")})
+    ck = ChunkCheckpoint(checkpoint, problem, cfg, mode) if checkpoint else None
+    if ck is not None:
+        ck.restore(st, ctx)
+    wall0 = st.get("wall_s", 0.0)
+    while st["k0"] < T and st["tau_fail"] is None:
+        k0 = st["k0"]
         w, h = min(W, T - k0), min(H, T - k0)
-        U = nominal[k0:k0 + w].copy()
         # workspace offsets move the objects' start only (the first chunk): later chunks
         # start from the executed state, where an object may be in the hand
         xy = cfg.domain_randomization.workspace_xy_m if k0 == 0 else (0.0, 0.0)
-        states = _dr_initial_states(problem, state, n_dr, xy, rng)
-        best = None
-        last_best = -np.inf
-        it_done = 0
-        for it in range(mc.iterations):
-            eps = _knot_noise(rng, S, w, mc.knots, sigma * mc.anneal ** it)
-            cand = np.clip(U[None] + eps, sc.ctrl_low, sc.ctrl_high)
-            cand_dr = np.repeat(cand, n_dr, axis=0)  # sample i, copy j at i * n_dr + j
-            traj = backend.rollout(np.tile(states, (S, 1)), cand_dr, variant)
-            sim0 += S * n_dr * w
-            s = score(traj, cand_dr, P[k0:k0 + w], Q[k0:k0 + w],
-                      U_ref[k0:k0 + w], z0, ref.lift, prev, obj, ref.symmetry)
-            total = s.total.reshape(S, n_dr).mean(1)
-            tau0 = s.tau.reshape(S, n_dr)[:, 0]
-            i = int(np.argmax(total + 1e9 * (tau0 == w)))  # prefer feasible samples
-            if best is None or (tau0[i] == w, total[i]) > (best["feasible"], best["total"]):
-                best = dict(total=float(total[i]), feasible=bool(tau0[i] == w),
-                            ctrl=cand[i], traj=traj.take(int(i * n_dr)), tau=int(tau0[i]),
-                            e=s.e[i * n_dr], iteration=it)
-            it_done = it + 1
-            z = (total - total.max()) / (mc.temperature * (total.std() + 1e-9))
-            wgt = np.exp(z)
-            wgt /= wgt.sum()
-            U = np.einsum("s,stu->tu", wgt, cand)
-            if best["feasible"] and best["total"] - last_best <= \
-                    mc.early_stop_improvement * max(abs(best["total"]), 1.0):
+        if st["out"]["p"]:
+            p_start, q_start = st["out"]["p"][-1][-1], st["out"]["quat"][-1][-1]
+        else:
+            p_start, q_start = ref.obj_pos[0], ref.obj_quat[0]
+        win = Window(k0, w, _dr_initial_states(problem, st["state"], ctx.n_dr, xy, ctx.rng),
+                     st["nominal"][k0:k0 + w].copy(), st["prev"], p_start, q_start)
+        best, tried, spent = None, [], {}
+        for m in MODE_LADDER[mode]:
+            plan = PLANNERS[m](ctx, win)
+            st["sim"] += plan.sim_steps
+            spent[m] = plan.sim_steps
+            tried.append(m)
+            if best is None or plan.key() > best.key():
+                best = plan
+            if plan.feasible:
                 break
-            last_best = max(last_best, best["total"])
-        tr = best["traj"]
-        out_ctrl.append(best["ctrl"][:h])
-        out_q.append(tr.qpos[0, :h])
-        out_p.append(tr.obj_pos[0, :h])
-        out_quat.append(tr.obj_quat[0, :h])
-        out_e.append(best["e"][:h])
-        out_c.append((tr.thumb_contact & tr.other_contact).any(-1)[0, :h])
-        chunks.append(dict(start=k0, steps=h, window=w, mode="mpc", iterations=it_done,
-                           feasible=best["feasible"], best_iteration=best["iteration"],
-                           score=round(best["total"], 4), tau=best["tau"]))
-        nominal[k0:k0 + w] = best["ctrl"]
+        tr = best.traj
+        out = st["out"]
+        out["ctrl"].append(best.ctrl[:h])
+        out["q"].append(tr.qpos[0, :h])
+        out["p"].append(tr.obj_pos[0, :h])
+        out["quat"].append(tr.obj_quat[0, :h])
+        out["e"].append(best.e[:h])
+        out["c"].append((tr.thumb_contact & tr.other_contact).any(-1)[0, :h])
+        rec = dict(start=k0, steps=h, window=w, mode=best.mode, feasible=best.feasible,
+                   score=round(best.total, 4), tau=best.tau, tried=tried,
+                   sim_steps=spent, **best.info)
+        st["chunks"].append(rec)
+        st["nominal"][k0:k0 + w] = best.ctrl
+        if best.tau < h:
+            st["tau_fail"] = k0 + best.tau
+        else:
+            st["state"] = tr.state[0, h - 1]
+            st["prev"] = best.ctrl[h - 1]
+        st["k0"] = k0 + h
         if progress:
-            progress(k0 + h, T, "mpc")
-        if best["tau"] < h:
-            tau_fail = k0 + best["tau"]
-            break
-        state = tr.state[0, h - 1]
-        prev = best["ctrl"][h - 1]
-        k0 += h
-    e = np.concatenate(out_e)
-    n = len(e)
-    pad = T - n
+            progress(k0 + h, T, best.mode)
+        if ck is not None:
+            st["wall_s"] = wall0 + time.perf_counter() - t_start
+            ck.save(st, ctx)
+    out = {k: np.concatenate(v) for k, v in st["out"].items()}
+    e = out["e"]
+    pad = T - len(e)
 
     def _pad(a, fill):
         if pad == 0:
             return a
         return np.concatenate([a, np.full((pad,) + a.shape[1:], fill, dtype=a.dtype)])
-    m = _metrics(problem, np.concatenate(out_e), sim0, cfg, tau=tau_fail if tau_fail is not None
-                 else int(valid_steps(e[None], obj.c_threshold)[0]))
-    return SolveResult("mpc", _pad(np.concatenate(out_ctrl), np.nan),
-                       _pad(np.concatenate(out_q), np.nan), _pad(np.concatenate(out_p), np.nan),
-                       _pad(np.concatenate(out_quat), np.nan), _pad(e, np.nan),
-                       _pad(np.concatenate(out_c), False), m, chunks,
-                       time.perf_counter() - t_start)
+    tau = st["tau_fail"] if st["tau_fail"] is not None else \
+        int(valid_steps(e[None], obj.c_threshold)[0])
+    m = _metrics(problem, e, st["sim"], cfg, tau=tau)
+    return SolveResult(mode, _pad(out["ctrl"], np.nan), _pad(out["q"], np.nan),
+                       _pad(out["p"], np.nan), _pad(out["quat"], np.nan), _pad(e, np.nan),
+                       _pad(out["c"], False), m, st["chunks"],
+                       wall0 + time.perf_counter() - t_start,
+                       ck.resumed_at if ck is not None else None)
 
 
-SOLVERS = {"replay": solve_replay, "mpc": solve_mpc}
+def solve_mpc(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
+              progress: Progress | None = None, checkpoint: str | Path | None = None
+              ) -> SolveResult:
+    """Chunked sampling MPC (module docs)."""
+    return solve_chunked(problem, backend, cfg, progress, "mpc", checkpoint)
+
+
+def solve_rl(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
+             progress: Progress | None = None, checkpoint: str | Path | None = None
+             ) -> SolveResult:
+    """Residual PPO on every window (engine/solve/rl.py)."""
+    return solve_chunked(problem, backend, cfg, progress, "rl", checkpoint)
+
+
+def solve_adaptive(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
+                   progress: Progress | None = None, checkpoint: str | Path | None = None
+                   ) -> SolveResult:
+    """Per chunk: Replay, else MPC, else RL (the paper's adaptive switching)."""
+    return solve_chunked(problem, backend, cfg, progress, "adaptive", checkpoint)
+
+
+SOLVERS = {"replay": solve_replay, "mpc": solve_mpc, "rl": solve_rl,
+           "adaptive": solve_adaptive}
 
 
 def solve(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
-          progress: Progress | None = None, mode: str | None = None) -> SolveResult:
-    """Solve with ``mode`` (default ``cfg.mode``)."""
+          progress: Progress | None = None, mode: str | None = None,
+          checkpoint: str | Path | None = None) -> SolveResult:
+    """Solve with ``mode`` (default ``cfg.mode``); chunked modes resume from
+    ``checkpoint`` (a directory) when it holds a matching solve."""
     mode = mode or cfg.mode
     if mode not in SOLVERS:
         raise ValueError(f"unknown solver mode {mode!r}; expected one of {sorted(SOLVERS)}")
-    return SOLVERS[mode](problem, backend, cfg, progress)
+    if mode == "replay":
+        return solve_replay(problem, backend, cfg, progress)
+    return SOLVERS[mode](problem, backend, cfg, progress, checkpoint)

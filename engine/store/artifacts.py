@@ -6,6 +6,7 @@ Layout under the store root (the same root as the dataset store)::
         <the stage's files>             any layout the stage chooses (arrays in npz/zarr, JSON)
         manifest.json                   written last: what the artifact is (below)
     artifacts/<stage>/.tmp-<key16>-<hex>/   a writer at work, or one that crashed
+    artifacts/<stage>/.work-<key>/      resumable scratch state of ``key`` (solver chunks)
 
 Manifest (small JSON, this is what Prefect tasks return)::
 
@@ -79,6 +80,12 @@ class ArtifactStore:
     def path(self, stage: str, key: str) -> Path:
         """Folder of the artifact ``(stage, key)`` (it may not exist)."""
         return self.base / _check_stage(stage) / _check_key(key)
+
+    def work_dir(self, stage: str, key: str) -> Path:
+        """Scratch folder of a stage at work on ``key`` (``<stage>/.work-<key>``; not
+        created): state that must survive a killed run so the next run of the same key
+        resumes (the solver's chunk checkpoints); the stage removes it when done."""
+        return self.base / _check_stage(stage) / f".work-{_check_key(key)}"
 
     def dir_of(self, manifest: Mapping[str, Any]) -> Path:
         """Folder of the artifact a manifest describes."""

@@ -1,0 +1,245 @@
+"""RL mode: a residual PPO policy per two-chunk window (paper §3.2.2, "RL").
+
+The policy (brax's PPO networks: tanh-Gaussian MLP policy, MLP value, running observation
+normaliser; brax's clipped PPO loss with GAE) observes
+
+* the window phase t / w,
+* the robot's joints relative to the nominal command of this step, and its velocities,
+* each tracked object's position error to the reference (metres) and its quaternion,
+* the nominal command's change to the next step,
+
+and outputs a residual in [-1, 1] per actuator, scaled by ``rl.residual_scale`` × the
+MPC noise (metres / radians) and added to the nominal controls (the reference, refined
+by earlier windows). Episodes are the window itself: ``rl.envs`` rollouts from the
+chunk's start state (DR copy ``i % n_dr`` for env i), stepped one control step at a time
+through the rollout backend — so the same code trains on the CPU backend
+(``mujoco.rollout``) and on MJX. The step reward is the objective's (C − e_t plus the
+contact bonus while alive); a step with e_t > C terminates the episode; steps after it
+are masked (truncation) but still simulated and counted in the Cost.
+
+The window's plan is the best window seen — every sampled episode and the deterministic
+(mean) policy's rollout — by (feasible, τ, score). The agent (parameters, normaliser,
+optimiser, PRNG key) is kept from window to window (warm start) and checkpointed with
+the chunk (engine/solve/checkpoint.py).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from engine.config import RLConfig
+from engine.sim.objective import tracking_error
+from engine.sim.rollout import Trajectory
+
+
+def _concat(steps: list[Trajectory]) -> Trajectory:
+    """One-step trajectories → one [B, T] trajectory."""
+    return Trajectory(*(np.concatenate([getattr(s, f) for s in steps], axis=1)
+                        for f in ("state", "obj_pos", "obj_quat", "thumb_contact",
+                                  "other_contact")), steps[0].nq)
+
+
+class ResidualPPO:
+    """A brax PPO agent (networks, normaliser, optax Adam) with its own update step."""
+
+    def __init__(self, obs_size: int, act_size: int, cfg: RLConfig,
+                 state: dict | None = None) -> None:
+        import jax
+        import jax.numpy as jnp
+        import optax
+        from brax.training.acme import running_statistics, specs
+        from brax.training.agents.ppo import losses, networks
+
+        self.obs_size, self.act_size, self.cfg = obs_size, act_size, cfg
+        self.net = networks.make_ppo_networks(
+            obs_size, act_size, preprocess_observations_fn=running_statistics.normalize,
+            policy_hidden_layer_sizes=tuple(cfg.hidden),
+            value_hidden_layer_sizes=tuple(cfg.hidden), init_noise_std=cfg.init_noise_std)
+        self.opt = optax.adam(cfg.learning_rate)
+        if state is None:
+            key = jax.random.PRNGKey(cfg.seed)
+            key, kp, kv = jax.random.split(key, 3)
+            self.params = losses.PPONetworkParams(policy=self.net.policy_network.init(kp),
+                                                  value=self.net.value_network.init(kv))
+            self.normalizer = running_statistics.init_state(
+                specs.Array((obs_size,), jnp.dtype("float32")))
+            self.opt_state = self.opt.init(self.params)
+            self.key = key
+        else:
+            self.params, self.normalizer = state["params"], state["normalizer"]
+            self.opt_state, self.key = state["opt_state"], jnp.asarray(state["key"])
+        make_policy = networks.make_inference_fn(self.net)
+        self._policy = jax.jit(lambda p, o, k: make_policy(p)(o, k))
+        self._mean = jax.jit(lambda p, o, k: make_policy(p, deterministic=True)(o, k)[0])
+        self._norm_update = jax.jit(running_statistics.update)
+        loss_fn = functools.partial(
+            losses.compute_ppo_loss, ppo_network=self.net, entropy_cost=cfg.entropy_cost,
+            discounting=cfg.discount, gae_lambda=cfg.gae_lambda,
+            clipping_epsilon=cfg.clipping_epsilon, normalize_advantage=True)
+        grad = jax.value_and_grad(loss_fn, has_aux=True)
+        opt = self.opt
+
+        def sgd(params, opt_state, normalizer, data, key):
+            (loss, _), g = grad(params, normalizer, data, key)
+            upd, opt_state = opt.update(g, opt_state, params)
+            return optax.apply_updates(params, upd), opt_state, loss
+        self._sgd = jax.jit(sgd)
+
+    # ------------------------------------------------------------------ state
+    def state(self) -> dict:
+        """Everything needed to continue training (NumPy arrays; picklable)."""
+        import jax
+        return jax.device_get(dict(params=self.params, normalizer=self.normalizer,
+                                   opt_state=self.opt_state, key=self.key,
+                                   obs_size=self.obs_size, act_size=self.act_size,
+                                   cfg=self.cfg.model_dump(mode="json")))
+
+    @classmethod
+    def from_state(cls, st: dict) -> "ResidualPPO":
+        return cls(st["obs_size"], st["act_size"], RLConfig(**st["cfg"]), st)
+
+    # ---------------------------------------------------------------- acting
+    def _split(self):
+        import jax
+        self.key, k = jax.random.split(self.key)
+        return k
+
+    def act(self, obs: np.ndarray, deterministic: bool = False):
+        import jax.numpy as jnp
+        p = (self.normalizer, self.params.policy, self.params.value)
+        o = jnp.asarray(obs, jnp.float32)
+        if deterministic:
+            return np.asarray(self._mean(p, o, self._split())), None
+        a, extras = self._policy(p, o, self._split())
+        return np.asarray(a), extras
+
+    def update(self, obs, act, rew, disc, trunc, next_obs, extras) -> float:
+        """PPO epochs on one batch [B envs, T steps]; whole episodes per minibatch."""
+        import jax
+        import jax.numpy as jnp
+        from brax.training import types
+
+        cfg = self.cfg
+        B = obs.shape[0]
+        self.normalizer = self._norm_update(self.normalizer,
+                                            jnp.asarray(obs.reshape(-1, obs.shape[-1])))
+        data = types.Transition(
+            observation=jnp.asarray(obs), action=jnp.asarray(act), reward=jnp.asarray(rew),
+            discount=jnp.asarray(disc), next_observation=jnp.asarray(next_obs),
+            extras=dict(state_extras=dict(truncation=jnp.asarray(trunc)),
+                        policy_extras={k: jnp.asarray(v) for k, v in extras.items()}))
+        nmb = max(1, min(cfg.minibatches, B))
+        per = B // nmb
+        loss = 0.0
+        for _ in range(cfg.epochs):
+            perm = np.asarray(jax.random.permutation(self._split(), B))
+            for j in range(nmb):
+                idx = perm[j * per:(j + 1) * per]
+                mb = jax.tree_util.tree_map(lambda x: x[idx], data)
+                self.params, self.opt_state, loss = self._sgd(
+                    self.params, self.opt_state, self.normalizer, mb, self._split())
+        return float(loss)
+
+
+def _observe(ctx, win, t: int, q: np.ndarray, qd: np.ndarray, obj_pos: np.ndarray,
+             obj_quat: np.ndarray) -> np.ndarray:
+    """[B, obs] at window step t (before the step's action); q, qd [B, 18] robot joints
+    and velocities, obj_pos [B, K, 3], obj_quat [B, K, 4] of the tracked objects."""
+    B = q.shape[0]
+    k = win.k0 + t
+    nom = win.nominal[t]
+    nxt = win.nominal[min(t + 1, win.w - 1)]
+    return np.concatenate([
+        np.full((B, 1), t / win.w), q - nom[None, :18], 0.1 * qd,
+        (obj_pos - ctx.P[k][None]).reshape(B, -1), obj_quat.reshape(B, -1),
+        np.broadcast_to(nxt - nom, (B, nom.size))], axis=1).astype(np.float32)
+
+
+def train_window(ctx, win):
+    """Train (warm-started) on ``win``; returns the best window plan (module docs)."""
+    from .solver import WindowPlan
+
+    cfg: RLConfig = ctx.cfg.rl
+    sc, backend, n_dr = ctx.sc, ctx.backend, ctx.n_dr
+    obj = ctx.cfg.objective
+    C, w, nu = obj.c_threshold, win.w, win.nominal.shape[1]
+    nq = sc.model.nq
+    B = cfg.envs
+    var = np.arange(B) % n_dr
+    s0 = win.states[var]
+    scale = ctx.sigma * cfg.residual_scale
+    p0 = np.broadcast_to(win.obj_pos, (B,) + win.obj_pos.shape).copy()
+    r0 = np.broadcast_to(win.obj_quat, (B,) + win.obj_quat.shape).copy()
+    sym = ctx.problem.reference.symmetry
+
+    def robot(state):
+        return state[:, 1:19], state[:, 1 + nq:1 + nq + 18]
+
+    obs_size = _observe(ctx, win, 0, *robot(s0), p0, r0).shape[1]
+    agent = ctx.rl_agent
+    if agent is None or agent.obs_size != obs_size or agent.act_size != nu:
+        agent = ctx.rl_agent = ResidualPPO(obs_size, nu, cfg)
+
+    def episode(deterministic: bool, n: int):
+        """Roll the policy over the window for n envs: arrays for PPO + the trajectory."""
+        st, pos, quat = s0[:n], p0[:n], r0[:n]
+        alive = np.ones(n, bool)
+        O, A, R, D, TR, NO, EX, U, steps = [], [], [], [], [], [], [], [], []
+        for t in range(w):
+            o = _observe(ctx, win, t, *robot(st), pos, quat)
+            a, ex = agent.act(o, deterministic)
+            u = np.clip(win.nominal[t][None] + a * scale, sc.ctrl_low, sc.ctrl_high)
+            tr = backend.rollout(st, u[:, None], var[:n])
+            e, _, _ = tracking_error(tr.obj_pos, tr.obj_quat, ctx.P[win.k0 + t][None],
+                                     ctx.Q[win.k0 + t][None], obj, sym)
+            e = e[:, 0]
+            grip = (tr.thumb_contact & tr.other_contact).any(-1)[:, 0]
+            done = e > C
+            R.append(np.where(alive & ~done, C - e + obj.contact_bonus * grip, 0.0))
+            D.append(np.where(alive & done, 0.0, 1.0))
+            TR.append((~alive).astype(np.float32))
+            alive &= ~done
+            st, pos, quat = tr.state[:, 0], tr.obj_pos[:, 0], tr.obj_quat[:, 0]
+            NO.append(_observe(ctx, win, min(t + 1, w - 1), *robot(st), pos, quat))
+            O.append(o)
+            A.append(a)
+            EX.append(ex)
+            U.append(u)
+            steps.append(tr)
+        return O, A, R, D, TR, NO, EX, np.stack(U, 1), _concat(steps)
+
+    best, sim, last_best, it_done = None, 0, -np.inf, 0
+
+    def consider(U, traj, mode_info):
+        nonlocal best
+        s = ctx.score(traj, U, win)
+        i = int(np.argmax(s.total + 1e9 * (s.tau == w)))
+        cand = WindowPlan("rl", U[i], traj.take(i), s.e[i], int(s.tau[i]), float(s.total[i]),
+                          bool(s.tau[i] == w), 0, dict(mode_info))
+        if best is None or cand.key() > best.key():
+            best = cand
+        return s
+
+    for it in range(cfg.iterations):
+        O, A, R, D, TR, NO, EX, U, traj = episode(False, B)
+        sim += B * w
+        s = consider(U, traj, dict(iteration=it, source="sample"))
+        sw = lambda xs: np.stack(xs, 1)  # [B, T, ...]
+        ex = {k: sw([np.asarray(e[k]) for e in EX])
+              for k in ("log_prob", "raw_action", "distribution_params")}
+        agent.update(sw(O), sw(A), sw(R).astype(np.float32), sw(D).astype(np.float32),
+                     sw(TR), sw(NO), ex)
+        it_done = it + 1
+        if cfg.early_stop and best.feasible and best.total - last_best <= \
+                ctx.cfg.mpc.early_stop_improvement * max(abs(best.total), 1.0):
+            break
+        last_best = max(last_best, best.total)
+    n = n_dr
+    *_, U, traj = episode(True, n)
+    sim += n * w
+    consider(U, traj, dict(iteration=it_done, source="policy_mean"))
+    best.sim_steps = sim
+    best.info["iterations"] = it_done
+    return best
