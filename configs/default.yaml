@@ -123,6 +123,7 @@ solve:                          # the solvers (engine/solve, docs/solve.md)
     temperature: 0.1            # softmax temperature on the score / its std
     early_stop_improvement: 0.001  # relative improvement below which a feasible chunk stops
     seed: 0                     # sampling seed (results are reproducible)
+  backtrack: true               # adaptive: an infeasible chunk redoes the previous one a mode up
   rl:                           # residual PPO per window (brax networks + PPO loss)
     envs: 64                    # parallel rollouts of the window per PPO iteration
     iterations: 12              # PPO iterations per window (the budget)

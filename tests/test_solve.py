@@ -161,7 +161,9 @@ def test_rl_and_adaptive_modes_count_every_step(case) -> None:
         assert res.metrics.sim_steps == sum(sum(c["sim_steps"].values()) for c in res.chunks)
         for c in res.chunks:
             ladder = ["rl"] if mode == "rl" else ["replay", "mpc", "rl"]
-            assert c["tried"] == ladder[:len(c["tried"])] and c["mode"] in c["tried"]
+            i = ladder.index(c["tried"][0])  # > 0 only for a chunk redone by backtracking
+            assert c["tried"] == ladder[i:i + len(c["tried"])] and c["mode"] in c["tried"]
+            assert i == 0 or c.get("backtracked")
             # a cheaper mode that made the window feasible stops the ladder there
             assert c["tried"][-1] == c["mode"] or not c["feasible"]
         if mode == "rl":
@@ -220,3 +222,40 @@ def test_killed_solve_resumes_at_its_last_chunk(tmp_path) -> None:
     with np.load(ref_out / "solve.npz") as za, np.load(out / "solve.npz") as zb:
         np.testing.assert_array_equal(za["ctrl"], zb["ctrl"])
         np.testing.assert_array_equal(za["object_pos_m"], zb["object_pos_m"])
+
+
+def test_adaptive_backtracks_one_chunk_up_the_ladder(case, monkeypatch) -> None:
+    """A chunk no mode can make feasible after a Replay commit sends the search back: the
+    previous chunk is redone from its start with MPC, then the failing chunk passes. The
+    planners are the real Replay rollout with the feasibility of the scenario imposed."""
+    from engine.solve import solver as S
+
+    cfg = _cfg()
+    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
+                      cfg, max_steps=STEPS)
+    be = CPURollout(pb.scene, threads=1)
+    calls, committed_first = [], {}
+
+    def fake(mode):
+        def plan(ctx, win):
+            p = S.plan_replay(ctx, win)
+            calls.append((mode, win.k0))
+            if win.k0 == 0:
+                ok = True
+                committed_first["mode"] = mode  # the loop commits the first feasible plan
+            else:  # the second chunk is reachable only from an MPC first chunk
+                ok = committed_first["mode"] == "mpc" and mode == "replay"
+            p.mode, p.feasible, p.tau = mode, ok, (win.w if ok else 5)
+            return p
+        return plan
+    monkeypatch.setattr(S, "PLANNERS", {m: fake(m) for m in ("replay", "mpc", "rl")})
+    n0 = be.steps_simulated
+    res = S.solve(pb, be, cfg.solve, mode="adaptive")
+    assert calls == [("replay", 0), ("replay", 20), ("mpc", 20), ("rl", 20), ("mpc", 0),
+                     ("replay", 20)]
+    assert [c["mode"] for c in res.chunks] == ["mpc", "replay"]
+    assert res.chunks[0]["backtracked"] and res.chunks[0]["tried"] == ["mpc"]
+    assert res.backtracks == 1 and res.metrics.tau == STEPS
+    # the abandoned branch counts: six plans of one rollout each over their windows
+    assert res.metrics.sim_steps == be.steps_simulated - n0 == 40 + 20 * 3 + 40 + 20
+    be.close()

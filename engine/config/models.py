@@ -280,6 +280,7 @@ class SolveConfig(BaseModel):
     objective: ObjectiveConfig = Field(default_factory=ObjectiveConfig)
     mpc: MPCConfig = Field(default_factory=MPCConfig)
     rl: RLConfig = Field(default_factory=RLConfig)
+    backtrack: StrictBool = True  # adaptive: an infeasible chunk redoes the previous one a mode up
     domain_randomization: DomainRandConfig = Field(default_factory=DomainRandConfig)
     preview: StrictBool = True
     preview_width: EvenPx = 480

@@ -4,8 +4,8 @@ After every committed chunk the solver's whole state goes into one file,
 ``DIR/chunks.npz``, written to a temporary name and renamed (atomic on POSIX): the next
 chunk start, the executed state, the nominal controls, the outputs so far, the chunk
 records, the simulator steps spent, the NumPy generator's state and the RL agent's
-parameters. A solve started again with the same ``DIR`` resumes after the last committed
-chunk; with a seeded configuration it ends with the same result as an uninterrupted run
+parameters — and, for adaptive backtracking, the same for the state before the last
+chunk. A solve started again with the same ``DIR`` resumes after the last committed chunk; with a seeded configuration it ends with the same result as an uninterrupted run
 (the CPU backend is deterministic). A checkpoint written for another problem, mode or
 configuration (its fingerprint differs) is ignored and overwritten.
 """
@@ -51,16 +51,19 @@ class ChunkCheckpoint:
 
     def save(self, st: dict, ctx) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
-        meta = dict(fingerprint=self.fp, k0=st["k0"], sim=st["sim"], tau_fail=st["tau_fail"],
-                    chunks=st["chunks"], wall_s=st.get("wall_s", 0.0),
-                    rng=ctx.rng.bit_generator.state)
-        arrays = {f"out_{k}": np.concatenate(st["out"][k]) for k in _OUT}
-        agent = pickle.dumps(ctx.rl_agent.state() if ctx.rl_agent is not None else None)
+        arrays: dict[str, np.ndarray] = {}
+        meta = dict(fingerprint=self.fp, wall_s=st.get("wall_s", 0.0),
+                    rng=ctx.rng.bit_generator.state, loop=_pack(st, "", arrays))
+        snap = st.get("snap")
+        agents = [ctx.rl_agent.state() if ctx.rl_agent is not None else None, None]
+        if snap is not None:
+            meta["snap"] = dict(loop=_pack(snap["st"], "snap_", arrays), rng=snap["rng"],
+                                level=snap["level"])
+            agents[1] = snap["agent"]
         tmp = self.dir / (FILE + ".tmp.npz")
         with open(tmp, "wb") as f:
             np.savez(f, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8),
-                     state=st["state"], prev=st["prev"], nominal=st["nominal"],
-                     agent=np.frombuffer(agent, np.uint8), **arrays)
+                     agents=np.frombuffer(pickle.dumps(agents), np.uint8), **arrays)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, self.path)
@@ -75,17 +78,41 @@ class ChunkCheckpoint:
                 meta = json.loads(z["meta"].tobytes().decode())
                 if meta["fingerprint"] != self.fp:
                     return False
-                st.update(k0=int(meta["k0"]), sim=int(meta["sim"]), tau_fail=meta["tau_fail"],
-                          chunks=meta["chunks"], wall_s=float(meta["wall_s"]),
-                          state=z["state"].copy(), prev=z["prev"].copy(),
-                          nominal=z["nominal"].copy(),
-                          out={k: [z[f"out_{k}"].copy()] for k in _OUT})
-                agent = pickle.loads(z["agent"].tobytes())
+                loop = _unpack(meta["loop"], "", z)
+                agents = pickle.loads(z["agents"].tobytes())
+                snap = None
+                if "snap" in meta:
+                    snap = dict(st=_unpack(meta["snap"]["loop"], "snap_", z),
+                                rng=meta["snap"]["rng"], level=meta["snap"]["level"],
+                                agent=agents[1])
         except (OSError, ValueError, KeyError, EOFError, pickle.UnpicklingError):
             return False  # a torn or foreign file: start over (it is overwritten)
+        st.clear()
+        st.update(loop, snap=snap, wall_s=float(meta["wall_s"]))
         ctx.rng.bit_generator.state = meta["rng"]
-        if agent is not None:
+        if agents[0] is not None:
             from .rl import ResidualPPO
-            ctx.rl_agent = ResidualPPO.from_state(agent)
+            ctx.rl_agent = ResidualPPO.from_state(agents[0])
         self.resumed_at = st["k0"]
         return True
+
+
+def _pack(st: dict, prefix: str, arrays: dict) -> dict:
+    """The chunk loop's state ``st`` → JSON-able meta; its arrays into ``arrays``."""
+    for k in ("state", "prev", "nominal"):
+        arrays[prefix + k] = np.asarray(st[k])
+    n = len(st["out"]["e"])
+    if n:
+        for k in _OUT:
+            arrays[f"{prefix}out_{k}"] = np.concatenate(st["out"][k])
+    return dict(k0=st["k0"], sim=st["sim"], tau_fail=st["tau_fail"], chunks=st["chunks"],
+                ladder_from=st.get("ladder_from", 0), backtracks=st.get("backtracks", 0),
+                has_out=bool(n))
+
+
+def _unpack(meta: dict, prefix: str, z) -> dict:
+    out = {k: ([z[f"{prefix}out_{k}"].copy()] if meta["has_out"] else []) for k in _OUT}
+    return dict(k0=int(meta["k0"]), sim=int(meta["sim"]), tau_fail=meta["tau_fail"],
+                chunks=meta["chunks"], ladder_from=int(meta["ladder_from"]),
+                backtracks=int(meta["backtracks"]), state=z[prefix + "state"].copy(),
+                prev=z[prefix + "prev"].copy(), nominal=z[prefix + "nominal"].copy(), out=out)

@@ -57,10 +57,12 @@ class SolveResult:
     chunks: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
     resumed_at: int | None = None  # control step a checkpointed solve resumed from
+    backtracks: int = 0  # adaptive: chunks solved again one mode up (solve_chunked)
 
     def summary(self) -> dict:
         d = self.metrics.as_dict()
         d.update(mode=self.mode, wall_s=round(self.wall_s, 3), resumed_at=self.resumed_at,
+                 backtracks=self.backtracks,
                  chunk_modes=[c["mode"] for c in self.chunks], chunks=self.chunks)
         return d
 
@@ -247,6 +249,15 @@ PLANNERS = {"replay": plan_replay, "mpc": plan_mpc, "rl": plan_rl}
 MODE_LADDER = {"mpc": ("mpc",), "rl": ("rl",), "adaptive": ("replay", "mpc", "rl")}
 
 
+def _copy_state(st: dict) -> dict:
+    """A snapshot of the chunk loop's state (arrays copied; ``snap`` left out)."""
+    return dict(k0=st["k0"], state=st["state"].copy(), prev=np.array(st["prev"], copy=True),
+                nominal=st["nominal"].copy(), sim=st["sim"], tau_fail=st["tau_fail"],
+                chunks=[dict(c) for c in st["chunks"]],
+                out={k: list(v) for k, v in st["out"].items()},
+                ladder_from=st.get("ladder_from", 0), backtracks=st.get("backtracks", 0))
+
+
 def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
                   progress: Progress | None = None, mode: str = "mpc",
                   checkpoint: str | Path | None = None) -> SolveResult:
@@ -254,19 +265,28 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     over the window of ``window_chunks`` chunks from the executed state, stopping at the
     first that makes the whole window feasible (adaptive: Replay, then MPC, then RL —
     every chunk starts again from the cheapest); the chunk executes the first H steps of
-    the best plan, the rest of its window warm-starts the next chunk. An infeasible chunk
-    ends the episode at its termination step. With ``checkpoint`` (a directory), the solve
-    is saved after every committed chunk and resumed from there (module docs)."""
+    the best plan, the rest of its window warm-starts the next chunk.
+
+    Backtracking (adaptive, ``cfg.backtrack``): a chunk that no mode makes feasible sends
+    the search back one chunk — the previous chunk is solved again from its start state,
+    beginning with the next mode up the ladder from the one it committed (a Replay commit
+    that was feasible but left no margin is redone with MPC, then RL) — as a tree search
+    over per-chunk modes, one level deep. Otherwise an infeasible chunk ends the episode at
+    its termination step. Every step simulated, abandoned branches included, counts.
+
+    With ``checkpoint`` (a directory), the solve is saved after every committed chunk and
+    resumed from there (engine/solve/checkpoint.py)."""
     from .checkpoint import ChunkCheckpoint
 
     t_start = time.perf_counter()
     sc, ref, obj = problem.scene, problem.reference, cfg.objective
     T = ref.steps - 1
     H, W = cfg.chunk_steps, cfg.chunk_steps * cfg.window_chunks
+    ladder = MODE_LADDER[mode]
     ctx = _Ctx(problem, backend, cfg, np.random.default_rng(cfg.mpc.seed))
     st = dict(k0=0, state=sc.initial_state(), prev=ref.ctrl[0], nominal=ctx.U_ref.copy(),
-              sim=0, tau_fail=None, chunks=[], out={k: [] for k in
-                                                    ("ctrl", "q", "p", "quat", "e", "c")})
+              sim=0, tau_fail=None, chunks=[], ladder_from=0, backtracks=0, snap=None,
+              out={k: [] for k in ("ctrl", "q", "p", "quat", "e", "c")})
     ck = ChunkCheckpoint(checkpoint, problem, cfg, mode) if checkpoint else None
     if ck is not None:
         ck.restore(st, ctx)
@@ -274,6 +294,8 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     while st["k0"] < T and st["tau_fail"] is None:
         k0 = st["k0"]
         w, h = min(W, T - k0), min(H, T - k0)
+        before = dict(st=_copy_state(st), rng=ctx.rng.bit_generator.state,
+                      agent=ctx.rl_agent.state() if ctx.rl_agent is not None else None)
         # workspace offsets move the objects' start only (the first chunk): later chunks
         # start from the executed state, where an object may be in the hand
         xy = cfg.domain_randomization.workspace_xy_m if k0 == 0 else (0.0, 0.0)
@@ -283,16 +305,31 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
             p_start, q_start = ref.obj_pos[0], ref.obj_quat[0]
         win = Window(k0, w, _dr_initial_states(problem, st["state"], ctx.n_dr, xy, ctx.rng),
                      st["nominal"][k0:k0 + w].copy(), st["prev"], p_start, q_start)
-        best, tried, spent = None, [], {}
-        for m in MODE_LADDER[mode]:
+        first = st.get("ladder_from", 0)
+        best, level, tried, spent = None, first, [], {}
+        for idx in range(first, len(ladder)):
+            m = ladder[idx]
             plan = PLANNERS[m](ctx, win)
             st["sim"] += plan.sim_steps
             spent[m] = plan.sim_steps
             tried.append(m)
             if best is None or plan.key() > best.key():
-                best = plan
+                best, level = plan, idx
             if plan.feasible:
                 break
+        snap = st.get("snap")
+        if (not best.feasible and cfg.backtrack and snap is not None
+                and snap["level"] + 1 < len(ladder)):
+            # back one chunk: redo it from its start, one mode up the ladder
+            sim, nb = st["sim"], st["backtracks"] + 1
+            st.clear()
+            st.update(_copy_state(snap["st"]), snap=None)
+            st.update(sim=sim, backtracks=nb, ladder_from=snap["level"] + 1)
+            ctx.rng.bit_generator.state = snap["rng"]
+            if snap["agent"] is not None:
+                from .rl import ResidualPPO
+                ctx.rl_agent = ResidualPPO.from_state(snap["agent"])
+            continue
         tr = best.traj
         out = st["out"]
         out["ctrl"].append(best.ctrl[:h])
@@ -304,6 +341,8 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
         rec = dict(start=k0, steps=h, window=w, mode=best.mode, feasible=best.feasible,
                    score=round(best.total, 4), tau=best.tau, tried=tried,
                    sim_steps=spent, **best.info)
+        if first:
+            rec["backtracked"] = True
         st["chunks"].append(rec)
         st["nominal"][k0:k0 + w] = best.ctrl
         if best.tau < h:
@@ -312,6 +351,8 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
             st["state"] = tr.state[0, h - 1]
             st["prev"] = best.ctrl[h - 1]
         st["k0"] = k0 + h
+        st["ladder_from"] = 0
+        st["snap"] = dict(before, level=level) if len(ladder) > 1 else None
         if progress:
             progress(k0 + h, T, best.mode)
         if ck is not None:
@@ -332,7 +373,7 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
                        _pad(out["p"], np.nan), _pad(out["quat"], np.nan), _pad(e, np.nan),
                        _pad(out["c"], False), m, st["chunks"],
                        wall0 + time.perf_counter() - t_start,
-                       ck.resumed_at if ck is not None else None)
+                       ck.resumed_at if ck is not None else None, st["backtracks"])
 
 
 def solve_mpc(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
