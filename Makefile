@@ -12,7 +12,7 @@ MUJOCO_GL ?= egl
 PYOPENGL_PLATFORM ?= egl
 export MUJOCO_GL PYOPENGL_PLATFORM
 
-.PHONY: bootstrap egl demo test test-fast bench-synth server worker deploy clean clean-venv
+.PHONY: bootstrap egl chromium demo test test-fast bench-synth server worker deploy clean clean-venv
 
 # Re-runs when pyproject.toml changes (the stamp lives inside the venv, so a deleted venv
 # is rebuilt too).
@@ -24,6 +24,18 @@ $(STAMP): pyproject.toml
 	@touch $@
 
 bootstrap: egl $(STAMP)
+
+# Debian's chromium for the browser tests (tests/test_ui.py, driven by Playwright): installed
+# with apt-get when running as root, else the tests are skipped with a note.
+chromium:
+	@if ! command -v chromium >/dev/null; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "chromium missing: installing Debian's chromium for the UI tests"; \
+	    apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends chromium; \
+	  else \
+	    echo "chromium missing: tests/test_ui.py will be skipped (sudo apt-get install chromium)"; \
+	  fi; \
+	fi
 
 # EGL for offscreen rendering: installed with apt-get when running as root, else explained.
 egl:
@@ -51,7 +63,7 @@ demo: bootstrap
 	@echo "Human hand vs retargeted XHand: $(DEMO_OUT)_retarget/overlay.mp4"
 	@$(VENV)/bin/python -c "import json; [print(f'Solved ({m}): success={s[\"success\"]} step={s[\"step\"]:.2f} reward={s[\"reward\"]:.2f} sim_steps={s[\"sim_steps\"]} -> {d}/preview.mp4') for m, d in (('replay', '$(DEMO_OUT)_replay'), ('mpc', '$(DEMO_OUT)_solve')) for s in [json.load(open(d + '/solve.json'))]]"
 
-test: bootstrap
+test: bootstrap chromium
 	$(VENV)/bin/python -m pytest -q
 
 test-fast: bootstrap

@@ -1,0 +1,211 @@
+"""The Prefect UI, driven like a user would: headless Debian chromium through Playwright,
+against a real ``prefect server`` on 127.0.0.1 with the ``egoengine-process`` pool, the
+deployments of prefect.yaml and a process worker.
+
+1. Start a convert run from the deployment's run form (the pydantic ``ConvertParams``
+   rendered by the UI), wait for it to complete, find the episode in the store.
+2. A run with one broken episode ends Failed; fix the episode, click Retry on the run's
+   page: only that episode's stages run again (the good one's artifacts are untouched).
+
+Needs ``chromium`` (``make test`` installs Debian's package when root) and the
+``playwright`` Python package (test extra); without chromium the module is skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from engine.config import SynthConfig
+from tests.test_deploy import _free_port, _wait_healthy
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+FAST = ["solve.mode=replay", "solve.preview=false", "retarget.overlay_video=false"]
+pytestmark = [pytest.mark.filterwarnings("ignore::DeprecationWarning"),
+              pytest.mark.skipif(CHROMIUM is None, reason="no chromium (make test installs it)")]
+
+
+def _api(url: str, path: str, body: dict | None = None):
+    req = urllib.request.Request(url + path, data=json.dumps(body or {}).encode(),
+                                 headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=20) as r:
+        return json.loads(r.read())
+
+
+@pytest.fixture(scope="module")
+def deployed(tmp_path_factory):
+    """(ui url, api url, tmp dir, deployment id) with server + pool + deploy + worker."""
+    from engine.synth.generate import synthesize
+
+    tmp = tmp_path_factory.mktemp("ui")
+    for task, seed in (("flower", 0), ("mustard", 1)):
+        synthesize(task, seed, tmp / f"{task}_src", SynthConfig(
+            width=96, height=72, preview=False, write_stereo=False, write_object_poses=True),
+            seconds=5.7)
+    port = _free_port()
+    ui, api = f"http://127.0.0.1:{port}", f"http://127.0.0.1:{port}/api"
+    env = {**os.environ, "PREFECT_HOME": str(tmp / "prefect-home"), "PREFECT_API_URL": api,
+           "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "EGOENGINE_ROOT": str(REPO)}
+    procs: list[subprocess.Popen] = []
+
+    def spawn(*args: str, log: str) -> None:
+        procs.append(subprocess.Popen([str(BIN / "prefect"), *args], cwd=REPO, env=env,
+                                      stdout=open(tmp / log, "w"), stderr=subprocess.STDOUT,
+                                      start_new_session=True))
+
+    def prefect(*args: str) -> None:
+        r = subprocess.run([str(BIN / "prefect"), *args], cwd=REPO, env=env,
+                           capture_output=True, text=True, timeout=180)
+        assert r.returncode == 0, r.stdout + r.stderr
+    try:
+        spawn("server", "start", "--host", "127.0.0.1", "--port", str(port), log="server.log")
+        _wait_healthy(api, procs[0])
+        prefect("work-pool", "create", "egoengine-process", "--type", "process")
+        prefect("--no-prompt", "deploy", "--all")
+        spawn("worker", "start", "--pool", "egoengine-process", log="worker.log")
+        dep = next(d for d in _api(api, "/deployments/filter") if d["name"] == "convert")
+        yield ui, api, tmp, dep["id"]
+    finally:
+        for p in reversed(procs):
+            try:
+                os.killpg(p.pid, signal.SIGTERM)
+                p.wait(timeout=20)
+            except (ProcessLookupError, subprocess.TimeoutExpired):
+                os.killpg(p.pid, signal.SIGKILL)
+
+
+@pytest.fixture()
+def page():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
+        pg = browser.new_page(viewport={"width": 1400, "height": 1000})
+        pg.set_default_timeout(60_000)
+        yield pg
+        browser.close()
+
+
+def _dismiss_popups(pg) -> None:
+    skip = pg.get_by_role("button", name="Skip")
+    if skip.count() and skip.first.is_visible():
+        skip.first.click()
+
+
+def _prop(pg, label: str):
+    """The form property whose label is ``label``."""
+    return pg.locator(".schema-form-property").filter(
+        has=pg.locator(".schema-form-property__label", has_text=label)).last
+
+
+def _fill_list(pg, label: str, values: list[str]) -> None:
+    prop = _prop(pg, label)
+    fields = prop.locator("input, textarea")
+    for i, v in enumerate(values):
+        n = fields.count()
+        prop.get_by_role("button", name="Add item").click()
+        deadline = time.monotonic() + 30
+        while fields.count() <= n:  # the new item's field is rendered
+            assert time.monotonic() < deadline, f"{label}: Add item added no field"
+            pg.wait_for_timeout(100)
+        fields.nth(n).fill(v)
+
+
+def _runs(api: str, dep_id: str) -> list[str]:
+    return [r["id"] for r in _api(api, "/flow_runs/filter", {
+        "deployments": {"id": {"any_": [dep_id]}}})]
+
+
+def _run_from_form(pg, ui: str, api: str, dep_id: str, videos: list[str], store: str) -> str:
+    """Fill the deployment's run form and submit; returns the new flow run's id."""
+    known = set(_runs(api, dep_id))
+    pg.goto(f"{ui}/deployments/deployment/{dep_id}/run")
+    pg.get_by_text("Videos", exact=True).wait_for()
+    _dismiss_popups(pg)
+    _fill_list(pg, "Videos", videos)
+    _prop(pg, "Store").locator("input, textarea").first.fill(store)
+    _fill_list(pg, "Overrides", FAST)
+    _prop(pg, "Retries").locator("input").first.fill("0")
+    pg.get_by_role("button", name="Submit").click()
+    deadline = time.monotonic() + 60
+    while not (new := set(_runs(api, dep_id)) - known):
+        if time.monotonic() > deadline:
+            shot = Path(os.environ.get("EGOENGINE_UI_SHOTS", "/tmp")) / "ui_submit_failed.png"
+            pg.screenshot(path=str(shot), full_page=True)
+            raise AssertionError(f"the run form created no flow run; screenshot: {shot}")
+        time.sleep(0.5)
+    (run_id,) = new
+    return run_id
+
+
+def _wait_state(api: str, run_id: str, done: set[str], timeout_s: float = 420) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with urllib.request.urlopen(f"{api}/flow_runs/{run_id}", timeout=20) as r:
+            fr = json.loads(r.read())
+        if fr["state_type"] in done:
+            return fr
+        time.sleep(2)
+    raise AssertionError(f"flow run {run_id} did not reach {done}: {fr['state_type']}")
+
+
+def _committed(store: Path, stage: str) -> dict[str, float]:
+    d = store / "artifacts" / stage
+    return {p.name: (p / "manifest.json").stat().st_mtime
+            for p in (d.iterdir() if d.exists() else []) if not p.name.startswith(".")}
+
+
+def test_run_from_the_ui_form(deployed, page) -> None:
+    ui, api, tmp, dep_id = deployed
+    ep = tmp / "flower_a"
+    shutil.copytree(tmp / "flower_src", ep)
+    store = tmp / "store_a"
+    run_id = _run_from_form(page, ui, api, dep_id, [str(ep)], str(store))
+    fr = _wait_state(api, run_id, {"COMPLETED", "FAILED", "CRASHED"})
+    assert fr["state_type"] == "COMPLETED", fr["state"]
+    assert fr["parameters"]["params"]["videos"] == [str(ep)]
+    page.goto(f"{ui}/runs/flow-run/{run_id}")  # the run's page shows it done
+    page.get_by_text("Completed").first.wait_for()
+    for stage in ("ingest", "twin", "retarget", "solve"):
+        assert len(_committed(store, stage)) == 1, stage
+
+
+def test_retry_a_failed_run_reruns_only_the_failed_episode(deployed, page) -> None:
+    ui, api, tmp, dep_id = deployed
+    good, bad = tmp / "flower_b", tmp / "mustard_b"
+    shutil.copytree(tmp / "flower_src", good)
+    shutil.copytree(tmp / "mustard_src", bad)
+    (bad / "hands.npz").rename(tmp / "hands.npz.aside")  # a broken episode folder
+    store = tmp / "store_b"
+    run_id = _run_from_form(page, ui, api, dep_id, [str(good), str(bad)], str(store))
+    fr = _wait_state(api, run_id, {"COMPLETED", "FAILED", "CRASHED"})
+    assert fr["state_type"] == "FAILED", fr["state"]
+    before = {s: _committed(store, s) for s in ("ingest", "twin", "retarget", "solve")}
+    assert all(len(v) == 1 for v in before.values()), before  # the good episode landed
+    (tmp / "hands.npz.aside").rename(bad / "hands.npz")  # the user fixes the folder
+    page.goto(f"{ui}/runs/flow-run/{run_id}")
+    _dismiss_popups(page)
+    page.get_by_role("button", name="Retry").click()
+    confirm = page.get_by_role("button", name="Retry").last  # the confirmation dialog
+    if confirm.is_visible():
+        confirm.click()
+    _wait_state(api, run_id, {"SCHEDULED", "PENDING", "RUNNING", "COMPLETED"}, 120)
+    fr = _wait_state(api, run_id, {"COMPLETED", "FAILED", "CRASHED"})
+    assert fr["state_type"] == "COMPLETED", fr["state"]
+    assert fr["run_count"] >= 2
+    after = {s: _committed(store, s) for s in before}
+    for s in before:
+        assert len(after[s]) == 2, s  # the fixed episode ran
+        for key, mtime in before[s].items():
+            assert after[s][key] == mtime, (s, key)  # the good one was not recomputed
