@@ -1,6 +1,7 @@
 """The deployed setup with a real Prefect server: ``prefect server start`` on 127.0.0.1, the
-``egoengine-process`` work pool, ``prefect deploy --all`` from prefect.yaml, a process
-worker, and a convert run triggered through the API — the path the UI's "Run" button takes.
+``egoengine-process`` work pool, ``prefect deploy --all`` from prefect.yaml, process
+workers, and convert runs triggered through the API — the path the UI's "Run" button takes;
+two workers on one pool converting into one store.
 """
 
 from __future__ import annotations
@@ -44,47 +45,84 @@ def _wait_healthy(url: str, proc: subprocess.Popen, timeout_s: float = 180) -> N
     raise AssertionError("prefect server did not become healthy")
 
 
-def test_deployment_on_a_process_pool(tmp_path: Path) -> None:
-    from engine.synth.generate import synthesize
+class PrefectStack:
+    """A real local deployment for tests: ``prefect server start`` on a free port of
+    127.0.0.1, the ``egoengine-process`` pool, ``prefect deploy --all`` and process workers.
+    Use as a context manager; everything it started is stopped on exit."""
 
-    ep = tmp_path / "flower"
-    synthesize("flower", 0, ep, SynthConfig(width=96, height=72, preview=False,
-                                            write_stereo=False, write_object_poses=True),
-               seconds=5.7)
-    port = _free_port()
-    api = f"http://127.0.0.1:{port}/api"
-    env = {**os.environ, "PREFECT_HOME": str(tmp_path / "prefect-home"),
-           "PREFECT_API_URL": api, "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
-           "EGOENGINE_ROOT": str(REPO)}
-    procs: list[subprocess.Popen] = []
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        port = _free_port()
+        self.ui, self.api = f"http://127.0.0.1:{port}", f"http://127.0.0.1:{port}/api"
+        self.port = port
+        self.env = {**os.environ, "PREFECT_HOME": str(tmp / "prefect-home"),
+                    "PREFECT_API_URL": self.api, "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
+                    "EGOENGINE_ROOT": str(REPO)}
+        self.procs: list[subprocess.Popen] = []
 
-    def spawn(*args: str, log: str) -> subprocess.Popen:
-        p = subprocess.Popen([str(BIN / "prefect"), *args], cwd=REPO, env=env,
-                             stdout=open(tmp_path / log, "w"), stderr=subprocess.STDOUT,
+    def spawn(self, *args: str, log: str) -> subprocess.Popen:
+        p = subprocess.Popen([str(BIN / "prefect"), *args], cwd=REPO, env=self.env,
+                             stdout=open(self.tmp / log, "w"), stderr=subprocess.STDOUT,
                              start_new_session=True)
-        procs.append(p)
+        self.procs.append(p)
         return p
 
-    def prefect(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
-        return subprocess.run([str(BIN / "prefect"), *args], cwd=REPO, env=env,
+    def prefect(self, *args: str, timeout: float = 180) -> subprocess.CompletedProcess:
+        return subprocess.run([str(BIN / "prefect"), *args], cwd=REPO, env=self.env,
                               capture_output=True, text=True, timeout=timeout)
 
-    try:
-        server = spawn("server", "start", "--host", "127.0.0.1", "--port", str(port),
-                       log="server.log")
-        _wait_healthy(api, server)
-        r = prefect("work-pool", "create", "egoengine-process", "--type", "process")
-        assert r.returncode == 0, r.stdout + r.stderr
-        r = prefect("--no-prompt", "deploy", "--all")
-        assert r.returncode == 0, r.stdout + r.stderr
-        spawn("worker", "start", "--pool", "egoengine-process", log="worker.log")
+    def worker(self, name: str, limit: int | None = None) -> subprocess.Popen:
+        extra = ["--limit", str(limit)] if limit else []
+        return self.spawn("worker", "start", "--pool", "egoengine-process", "--name", name,
+                          *extra, log=f"{name}.log")
+
+    def __enter__(self) -> "PrefectStack":
+        try:
+            server = self.spawn("server", "start", "--host", "127.0.0.1", "--port",
+                                str(self.port), log="server.log")
+            _wait_healthy(self.api, server)
+            for args in (("work-pool", "create", "egoengine-process", "--type", "process"),
+                         ("--no-prompt", "deploy", "--all")):
+                r = self.prefect(*args)
+                assert r.returncode == 0, r.stdout + r.stderr
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for p in reversed(self.procs):
+            try:
+                os.killpg(p.pid, signal.SIGTERM)
+                p.wait(timeout=20)
+            except (ProcessLookupError, subprocess.TimeoutExpired):
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+
+
+def _episode(tmp: Path, task: str, seed: int) -> Path:
+    from engine.synth.generate import synthesize
+    ep = tmp / f"{task}_{seed}"
+    synthesize(task, seed, ep, SynthConfig(width=96, height=72, preview=False,
+                                           write_stereo=False, write_object_poses=True),
+               seconds=5.7)
+    return ep
+
+
+FAST = ["solve.mode=replay", "solve.preview=false", "retarget.overlay_video=false"]
+
+
+def test_deployment_on_a_process_pool(tmp_path: Path) -> None:
+    ep = _episode(tmp_path, "flower", 0)
+    with PrefectStack(tmp_path) as stack:
+        stack.worker("worker")
         store = tmp_path / "store"
-        params = {"videos": [str(ep)], "store": str(store),
-                  "overrides": ["solve.mode=replay", "solve.preview=false",
-                                "retarget.overlay_video=false"], "retries": 0}
-        r = prefect("deployment", "run", "convert/convert", "--param",
-                    f"params={json.dumps(params)}", "--watch", "--watch-timeout", "400",
-                    timeout=450)
+        params = {"videos": [str(ep)], "store": str(store), "overrides": FAST, "retries": 0}
+        r = stack.prefect("deployment", "run", "convert/convert", "--param",
+                          f"params={json.dumps(params)}", "--watch", "--watch-timeout", "400",
+                          timeout=450)
         log = (tmp_path / "worker.log").read_text()
         assert r.returncode == 0, r.stdout + r.stderr + log
         assert "Completed" in r.stdout
@@ -92,10 +130,38 @@ def test_deployment_on_a_process_pool(tmp_path: Path) -> None:
         for stage in ("ingest", "twin", "retarget", "solve"):
             assert [p for p in (store / "artifacts" / stage).iterdir()
                     if not p.name.startswith(".")], stage
-    finally:
-        for p in reversed(procs):
-            try:
-                os.killpg(p.pid, signal.SIGTERM)
-                p.wait(timeout=20)
-            except (ProcessLookupError, subprocess.TimeoutExpired):
-                os.killpg(p.pid, signal.SIGKILL)
+
+
+def test_two_workers_convert_a_batch_into_one_store(tmp_path: Path) -> None:
+    """Two process workers on one pool (one run at a time each) take two convert runs at
+    once and write one store: both land, each worker ran one of them."""
+    eps = [_episode(tmp_path, "flower", 0), _episode(tmp_path, "mustard", 1)]
+    store = tmp_path / "store"
+    with PrefectStack(tmp_path) as stack:
+        stack.worker("w1", limit=1)
+        stack.worker("w2", limit=1)
+        ids = []
+        for ep in eps:
+            params = {"videos": [str(ep)], "store": str(store), "overrides": FAST,
+                      "retries": 0}
+            r = stack.prefect("deployment", "run", "convert/convert", "--param",
+                              f"params={json.dumps(params)}")
+            assert r.returncode == 0, r.stdout + r.stderr
+            ids.append(r.stdout.split("UUID:")[1].split()[0])
+        deadline = time.monotonic() + 600
+        states: dict[str, str] = {}
+        while time.monotonic() < deadline:
+            for i in ids:
+                with urllib.request.urlopen(f"{stack.api}/flow_runs/{i}", timeout=20) as resp:
+                    states[i] = json.loads(resp.read())["state_type"]
+            if all(v in ("COMPLETED", "FAILED", "CRASHED") for v in states.values()):
+                break
+            time.sleep(2)
+        logs = {w: (tmp_path / f"{w}.log").read_text() for w in ("w1", "w2")}
+        assert set(states.values()) == {"COMPLETED"}, (states, logs)
+    # each worker submitted exactly one of the two runs
+    ran = {w: [i for i in ids if i in log] for w, log in logs.items()}
+    assert sorted(len(v) for v in ran.values()) == [1, 1], ran
+    for stage in ("ingest", "twin", "retarget", "solve"):
+        assert len([p for p in (store / "artifacts" / stage).iterdir()
+                    if not p.name.startswith(".")]) == 2, stage

@@ -16,22 +16,15 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
-import subprocess
-import sys
 import time
 import urllib.request
 from pathlib import Path
 
 import pytest
 
-from engine.config import SynthConfig
-from tests.test_deploy import _free_port, _wait_healthy
+from tests.test_deploy import FAST, PrefectStack, _episode
 
-REPO = Path(__file__).resolve().parents[1]
-BIN = Path(sys.executable).parent
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-FAST = ["solve.mode=replay", "solve.preview=false", "retarget.overlay_video=false"]
 pytestmark = [pytest.mark.filterwarnings("ignore::DeprecationWarning"),
               pytest.mark.skipif(CHROMIUM is None, reason="no chromium (make test installs it)")]
 
@@ -46,43 +39,13 @@ def _api(url: str, path: str, body: dict | None = None):
 @pytest.fixture(scope="module")
 def deployed(tmp_path_factory):
     """(ui url, api url, tmp dir, deployment id) with server + pool + deploy + worker."""
-    from engine.synth.generate import synthesize
-
     tmp = tmp_path_factory.mktemp("ui")
     for task, seed in (("flower", 0), ("mustard", 1)):
-        synthesize(task, seed, tmp / f"{task}_src", SynthConfig(
-            width=96, height=72, preview=False, write_stereo=False, write_object_poses=True),
-            seconds=5.7)
-    port = _free_port()
-    ui, api = f"http://127.0.0.1:{port}", f"http://127.0.0.1:{port}/api"
-    env = {**os.environ, "PREFECT_HOME": str(tmp / "prefect-home"), "PREFECT_API_URL": api,
-           "PREFECT_SERVER_ANALYTICS_ENABLED": "false", "EGOENGINE_ROOT": str(REPO)}
-    procs: list[subprocess.Popen] = []
-
-    def spawn(*args: str, log: str) -> None:
-        procs.append(subprocess.Popen([str(BIN / "prefect"), *args], cwd=REPO, env=env,
-                                      stdout=open(tmp / log, "w"), stderr=subprocess.STDOUT,
-                                      start_new_session=True))
-
-    def prefect(*args: str) -> None:
-        r = subprocess.run([str(BIN / "prefect"), *args], cwd=REPO, env=env,
-                           capture_output=True, text=True, timeout=180)
-        assert r.returncode == 0, r.stdout + r.stderr
-    try:
-        spawn("server", "start", "--host", "127.0.0.1", "--port", str(port), log="server.log")
-        _wait_healthy(api, procs[0])
-        prefect("work-pool", "create", "egoengine-process", "--type", "process")
-        prefect("--no-prompt", "deploy", "--all")
-        spawn("worker", "start", "--pool", "egoengine-process", log="worker.log")
-        dep = next(d for d in _api(api, "/deployments/filter") if d["name"] == "convert")
-        yield ui, api, tmp, dep["id"]
-    finally:
-        for p in reversed(procs):
-            try:
-                os.killpg(p.pid, signal.SIGTERM)
-                p.wait(timeout=20)
-            except (ProcessLookupError, subprocess.TimeoutExpired):
-                os.killpg(p.pid, signal.SIGKILL)
+        _episode(tmp, task, seed).rename(tmp / f"{task}_src")
+    with PrefectStack(tmp) as stack:
+        stack.worker("worker")
+        dep = next(d for d in _api(stack.api, "/deployments/filter") if d["name"] == "convert")
+        yield stack.ui, stack.api, tmp, dep["id"]
 
 
 @pytest.fixture()
