@@ -26,3 +26,13 @@ deployments:
       name: egoengine-process
       work_queue_name: default
     parameters: {}
+  - name: convert-dask
+    description: >-
+      The convert flow with its stage tasks on a local Dask cluster of 2 processes (one
+      many-core worker, a big batch); otherwise the same as convert.
+    entrypoint: flows/convert.py:convert_dask
+    tags: [egoengine, dask]
+    work_pool:
+      name: egoengine-process
+      work_queue_name: default
+    parameters: {}

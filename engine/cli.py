@@ -148,6 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--retries", type=int, default=1, metavar="N",
                    help="retries per stage after a transient error (default 1)")
     p.add_argument("--json", action="store_true", help="print the result table as JSON")
+    p.add_argument("--dask", type=int, default=0, metavar="N",
+                   help="fan the stages out over a local Dask cluster of N processes "
+                   "(default: threads in this process)")
     p.set_defaults(func=cmd_convert, overrides=[])
     return parser
 
@@ -471,7 +474,7 @@ def cmd_convert(args: argparse.Namespace) -> int:
         # Prefect's ephemeral server gets 20 s to start by default: too little on a busy
         # 2-core worker; a user's explicit setting wins.
         os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "90")
-        from flows.convert import ConvertParams, convert  # Prefect loads only here
+        from flows.convert import ConvertParams, convert, with_dask  # Prefect loads here
     except ImportError as e:
         print(f"egoengine convert: error: the convert flow is not available: {e}",
               file=sys.stderr)
@@ -479,7 +482,10 @@ def cmd_convert(args: argparse.Namespace) -> int:
 
     params = ConvertParams(videos=paths, store=str(store), config=args.config,
                            overrides=overrides, retries=args.retries)
-    state = convert(params, return_state=True)
+    if args.dask < 0:
+        raise UsageError(f"--dask must be >= 0, got {args.dask}")
+    flow_fn = with_dask(args.dask) if args.dask else convert
+    state = flow_fn(params, return_state=True)
     rows = state.result(raise_on_failure=False)
     if not isinstance(rows, list):
         print(f"egoengine convert: error: the flow failed: {state.message or rows}",

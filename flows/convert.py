@@ -35,7 +35,8 @@ from tasks.solve import solve
 from tasks.stages import for_store, stage_of
 from tasks.twin import twin
 
-__all__ = ["CHAIN", "ConvertParams", "convert", "episode_row", "submit_chain"]
+__all__ = ["CHAIN", "ConvertParams", "convert", "convert_dask", "episode_row", "submit_chain",
+           "with_dask"]
 
 #: The per-video stage chain, in DAG order. A stage reads the outputs its engine Stage names
 #: in ``inputs`` ("episode" is the episode folder itself).
@@ -109,6 +110,22 @@ def convert(params: ConvertParams) -> list[dict[str, Any]] | State[Any]:
         return Failed(message=f"{len(failed)} of {n} episodes failed: {', '.join(failed)}",
                       data=table)
     return table
+
+
+def with_dask(workers: int = 2) -> Any:
+    """The convert flow with its stage tasks fanned out over a local Dask cluster of
+    ``workers`` processes (one thread each) instead of threads in the flow's process: for a
+    big batch on one many-core worker. (``prefect_dask.DaskTaskRunner``; pass
+    ``address=`` to its constructor to use an existing cluster.)"""
+    from prefect_dask import DaskTaskRunner
+
+    return convert.with_options(
+        name="convert-dask", task_runner=DaskTaskRunner(cluster_kwargs=dict(
+            n_workers=workers, processes=True, threads_per_worker=1)))
+
+
+#: Deployment entrypoint (prefect.yaml ``convert-dask``): :func:`with_dask` with 2 workers.
+convert_dask = with_dask(2)
 
 
 def episode_row(video: str, futures: dict[str, PrefectFuture[Manifest]]) -> dict[str, Any]:

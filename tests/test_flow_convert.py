@@ -270,3 +270,21 @@ def test_kill9_mid_conversion_then_resume(sources: dict[str, Path], tmp_path: Pa
     summary = artifacts.lookup("solve", rows["ep"]["keys"]["solve"])["summary"]
     assert summary["resumed_at"] >= 20  # the committed chunks were not solved again
     assert not list(solve_dir.glob(".work-*"))  # the checkpoint is gone once committed
+
+
+def test_convert_on_a_dask_cluster(sources: dict[str, Path], tmp_path: Path) -> None:
+    """The Dask task-runner option: the same chain on two local Dask worker processes."""
+    from flows.convert import with_dask
+
+    a, b = copy(sources["mustard"], tmp_path / "a"), copy(sources["hammer"], tmp_path / "b")
+    store = tmp_path / "store"
+    params = ConvertParams(videos=[str(a), str(b)], store=str(store), overrides=list(FAST),
+                           retries=0)
+    state = with_dask(2)(params, return_state=True)
+    rows = {Path(r["path"]).name: r for r in state.result(raise_on_failure=False)}
+    assert state.is_completed()
+    assert [rows[n]["status"] for n in "ab"] == ["ok", "ok"]
+    assert rows["a"]["stages"] == all_("Completed")
+    # a re-run on threads finds everything the Dask workers wrote
+    state, rows = run([a, b], store)
+    assert all(r["stages"] == all_("Cached") for r in rows.values())
