@@ -281,6 +281,9 @@ class SolveConfig(BaseModel):
     mpc: MPCConfig = Field(default_factory=MPCConfig)
     rl: RLConfig = Field(default_factory=RLConfig)
     backtrack: StrictBool = True  # adaptive: an infeasible chunk redoes the previous one a mode up
+    # adaptive: a cheaper mode's plan is accepted when its worst e_t over the window is at
+    # most adaptive_margin × C (1.0: any feasible plan; lower: keep a margin for later chunks)
+    adaptive_margin: Annotated[StrictFloat, Field(gt=0, le=1, allow_inf_nan=False)] = 1.0
     domain_randomization: DomainRandConfig = Field(default_factory=DomainRandConfig)
     preview: StrictBool = True
     preview_width: EvenPx = 480

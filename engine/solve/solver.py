@@ -315,7 +315,10 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
             tried.append(m)
             if best is None or plan.key() > best.key():
                 best, level = plan, idx
-            if plan.feasible:
+            # a cheaper mode suffices only with margin: its worst e_t over the window
+            # at most adaptive_margin × C (1 = feasible is enough)
+            if plan.feasible and (idx == len(ladder) - 1 or float(np.max(plan.e)) <=
+                                  cfg.adaptive_margin * obj.c_threshold):
                 break
         snap = st.get("snap")
         if (not best.feasible and cfg.backtrack and snap is not None
