@@ -259,3 +259,19 @@ def test_adaptive_backtracks_one_chunk_up_the_ladder(case, monkeypatch) -> None:
     # the abandoned branch counts: six plans of one rollout each over their windows
     assert res.metrics.sim_steps == be.steps_simulated - n0 == 40 + 20 * 3 + 40 + 20
     be.close()
+
+
+def test_rl_agent_state_round_trips() -> None:
+    """What a chunk checkpoint stores of the RL agent restores the same policy and key."""
+    import pickle
+
+    from engine.config import RLConfig
+    from engine.solve.rl import ResidualPPO
+
+    a = ResidualPPO(10, 4, RLConfig(hidden=(8, 8), seed=3))
+    x = np.random.default_rng(0).random((3, 10)).astype(np.float32)
+    b = ResidualPPO.from_state(pickle.loads(pickle.dumps(a.state())))
+    ua, _ = a.act(x)  # sampled: the restored PRNG key draws the same noise
+    ub, _ = b.act(x)
+    np.testing.assert_array_equal(ua, ub)
+    assert b.cfg == a.cfg
