@@ -16,7 +16,8 @@ scored against the object reference of frame k+1. A solve therefore has T contro
   the next chunk. An infeasible chunk ends the episode at its termination step.
 * RL: the same chunk loop with a residual PPO policy per window (engine/solve/rl.py).
 * Adaptive: per chunk Replay, else MPC, else RL over the window — the first mode that makes
-  the window feasible is committed; every chunk starts again from Replay.
+  the window feasible (with ``adaptive_margin``) is committed; every chunk starts again from
+  Replay; a chunk no mode saves redoes the previous chunk one mode up (``backtrack``).
 
 The chunk loop (:func:`solve_chunked`) checkpoints itself after every committed chunk
 when given a folder and resumes from it (engine/solve/checkpoint.py).
