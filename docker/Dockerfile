@@ -27,7 +27,7 @@ RUN if [ -n "$TORCH_INDEX_URL" ]; then \
     fi
 
 WORKDIR /opt/egoengine
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md prefect.yaml ./
 COPY engine ./engine
 COPY tasks ./tasks
 COPY flows ./flows
