@@ -275,3 +275,33 @@ def test_rl_agent_state_round_trips() -> None:
     ub, _ = b.act(x)
     np.testing.assert_array_equal(ua, ub)
     assert b.cfg == a.cfg
+
+
+def test_cheaper_plan_must_grip_where_the_reference_moves() -> None:
+    """adaptive_require_grip: a feasible Replay window that does not hold the object while
+    the reference moves it does not stop the ladder; one at rest, or gripping, does."""
+    from types import SimpleNamespace
+
+    from engine.config import SolveConfig
+    from engine.sim.rollout import Trajectory
+    from engine.solve.solver import Window, WindowPlan, _suffices
+
+    w = 10
+    ref = np.zeros((w + 1, 1, 3))
+    ref[6:, 0, 2] = 0.02  # the reference lifts the object from step 5 on
+    cfg = SolveConfig(adaptive_require_grip=True)
+    ctx = SimpleNamespace(cfg=cfg, problem=SimpleNamespace(
+        reference=SimpleNamespace(obj_pos=ref)))
+    win = Window(0, w, np.zeros((1, 3)), np.zeros((w, 18)), np.zeros(18), ref[0],
+                 np.array([[1.0, 0, 0, 0]]))
+
+    def plan(grip_from: int) -> WindowPlan:
+        c = np.zeros((1, w, 1), bool)
+        c[:, grip_from:] = True
+        tr = Trajectory(np.zeros((1, w, 5)), np.zeros((1, w, 1, 3)), np.zeros((1, w, 1, 4)),
+                        c, c, 1)
+        return WindowPlan("replay", np.zeros((w, 18)), tr, np.full(w, 0.1), w, 1.0, True, w)
+    assert not _suffices(ctx, win, plan(grip_from=w))  # never grips while lifted
+    assert _suffices(ctx, win, plan(grip_from=4))
+    cfg_off = SimpleNamespace(**{**vars(ctx), "cfg": SolveConfig()})
+    assert _suffices(cfg_off, win, plan(grip_from=w))  # the default: feasible is enough

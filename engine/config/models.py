@@ -284,6 +284,8 @@ class SolveConfig(BaseModel):
     # adaptive: a cheaper mode's plan is accepted when its worst e_t over the window is at
     # most adaptive_margin × C (1.0: any feasible plan; lower: keep a margin for later chunks)
     adaptive_margin: Annotated[StrictFloat, Field(gt=0, le=1, allow_inf_nan=False)] = 1.0
+    # adaptive: a cheaper plan must also grip where the reference moves the object
+    adaptive_require_grip: StrictBool = False
     domain_randomization: DomainRandConfig = Field(default_factory=DomainRandConfig)
     preview: StrictBool = True
     preview_width: EvenPx = 480

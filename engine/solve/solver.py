@@ -250,6 +250,27 @@ PLANNERS = {"replay": plan_replay, "mpc": plan_mpc, "rl": plan_rl}
 MODE_LADDER = {"mpc": ("mpc",), "rl": ("rl",), "adaptive": ("replay", "mpc", "rl")}
 
 
+def _suffices(ctx: _Ctx, win: Window, plan: WindowPlan) -> bool:
+    """Whether a feasible plan of a cheaper mode is good enough to stop the ladder: its
+    worst e_t at most ``adaptive_margin`` × C and, with ``adaptive_require_grip``, a grip
+    (thumb + another finger on the object) on at least half of the window's steps where
+    the reference moves a tracked object (> 5 mm from its reference pose at the window
+    start)."""
+    cfg = ctx.cfg
+    if float(np.max(plan.e)) > cfg.adaptive_margin * cfg.objective.c_threshold:
+        return False
+    if not cfg.adaptive_require_grip:
+        return True
+    ref = ctx.problem.reference.obj_pos  # frames 0..T; frame k0 = the window's start
+    moving = (np.linalg.norm(ref[win.k0 + 1:win.k0 + 1 + win.w] - ref[win.k0][None],
+                             axis=-1) > 0.005).any(-1)
+    if not moving.any():
+        return True
+    tr = plan.traj
+    grip = (tr.thumb_contact & tr.other_contact).any(-1)[0]
+    return bool(grip[moving].mean() >= 0.5)
+
+
 def _copy_state(st: dict) -> dict:
     """A snapshot of the chunk loop's state (arrays copied; ``snap`` left out)."""
     return dict(k0=st["k0"], state=st["state"].copy(), prev=np.array(st["prev"], copy=True),
@@ -318,8 +339,7 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
                 best, level = plan, idx
             # a cheaper mode suffices only with margin: its worst e_t over the window
             # at most adaptive_margin × C (1 = feasible is enough)
-            if plan.feasible and (idx == len(ladder) - 1 or float(np.max(plan.e)) <=
-                                  cfg.adaptive_margin * obj.c_threshold):
+            if plan.feasible and (idx == len(ladder) - 1 or _suffices(ctx, win, plan)):
                 break
         snap = st.get("snap")
         if (not best.feasible and cfg.backtrack and snap is not None
