@@ -5,7 +5,8 @@ After every committed chunk the solver's whole state goes into one file,
 chunk start, the executed state, the nominal controls, the outputs so far, the chunk
 records, the simulator steps spent, the NumPy generator's state and the RL agent's
 parameters — and, for adaptive backtracking, the same for the state before the last
-chunk. A solve started again with the same ``DIR`` resumes after the last committed chunk; with a seeded configuration it ends with the same result as an uninterrupted run
+chunk. A solve started again with the same ``DIR`` resumes after the last committed
+chunk; with a seeded configuration it ends with the same result as an uninterrupted run
 (the CPU backend is deterministic). A checkpoint written for another problem, mode or
 configuration (its fingerprint differs) is ignored and overwritten.
 """

@@ -305,6 +305,7 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     T = ref.steps - 1
     H, W = cfg.chunk_steps, cfg.chunk_steps * cfg.window_chunks
     ladder = MODE_LADDER[mode]
+    can_backtrack = cfg.backtrack and len(ladder) > 1
     ctx = _Ctx(problem, backend, cfg, np.random.default_rng(cfg.mpc.seed))
     st = dict(k0=0, state=sc.initial_state(), prev=ref.ctrl[0], nominal=ctx.U_ref.copy(),
               sim=0, tau_fail=None, chunks=[], ladder_from=0, backtracks=0, snap=None,
@@ -316,8 +317,10 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     while st["k0"] < T and st["tau_fail"] is None:
         k0 = st["k0"]
         w, h = min(W, T - k0), min(H, T - k0)
+        # the backtracking snapshot (adaptive only: one-mode ladders never go back)
         before = dict(st=_copy_state(st), rng=ctx.rng.bit_generator.state,
-                      agent=ctx.rl_agent.state() if ctx.rl_agent is not None else None)
+                      agent=ctx.rl_agent.state() if ctx.rl_agent is not None else None
+                      ) if can_backtrack else None
         # workspace offsets move the objects' start only (the first chunk): later chunks
         # start from the executed state, where an object may be in the hand
         xy = cfg.domain_randomization.workspace_xy_m if k0 == 0 else (0.0, 0.0)
@@ -342,7 +345,7 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
             if plan.feasible and (idx == len(ladder) - 1 or _suffices(ctx, win, plan)):
                 break
         snap = st.get("snap")
-        if (not best.feasible and cfg.backtrack and snap is not None
+        if (not best.feasible and can_backtrack and snap is not None
                 and snap["level"] + 1 < len(ladder)):
             # back one chunk: redo it from its start, one mode up the ladder
             sim, nb = st["sim"], st["backtracks"] + 1
@@ -376,7 +379,7 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
             st["prev"] = best.ctrl[h - 1]
         st["k0"] = k0 + h
         st["ladder_from"] = 0
-        st["snap"] = dict(before, level=level) if len(ladder) > 1 else None
+        st["snap"] = dict(before, level=level) if can_backtrack else None
         if progress:
             progress(k0 + h, T, best.mode)
         if ck is not None:
