@@ -299,9 +299,7 @@ class ICPTracker:
         pc = camera.unproject(np.stack([uu, vv], -1).astype(np.float64), depth)
         zw = pc @ T_world_cam[2, :3] + T_world_cam[2, 3]
         above = (depth > 0) & (zw > self.table_z_m + 0.004)
-        jump = np.zeros((H, W), bool)
-        jump[:, 1:] |= np.abs(np.diff(depth, axis=1)) > depth_jump_m
-        jump[1:, :] |= np.abs(np.diff(depth, axis=0)) > depth_jump_m
+        jump = depth_jumps(depth, depth_jump_m)
         n, lab = cv2.connectedComponents((above & ~jump).astype(np.uint8), connectivity=4)
         keep = np.unique(lab[seg & above])
         keep = keep[keep > 0]
@@ -366,6 +364,15 @@ class ICPTracker:
                     reinit=reinit)
 
 
+def depth_jumps(depth: np.ndarray, jump_m: float) -> np.ndarray:
+    """bool [H, W]: pixels whose depth differs from the left or upper neighbour's by more
+    than ``jump_m`` metres (the walls between surfaces)."""
+    jump = np.zeros(depth.shape, bool)
+    jump[:, 1:] |= np.abs(np.diff(depth, axis=1)) > jump_m
+    jump[1:, :] |= np.abs(np.diff(depth, axis=0)) > jump_m
+    return jump
+
+
 def flood_segment(rgb: np.ndarray, depth: np.ndarray, seed_uv: tuple[int, int],
                   colour_tol: int = 14, depth_jump_m: float = 0.02) -> np.ndarray:
     """bool [H, W]: pixels reachable from ``seed_uv`` through neighbours of similar
@@ -373,9 +380,7 @@ def flood_segment(rgb: np.ndarray, depth: np.ndarray, seed_uv: tuple[int, int],
     discontinuity (> ``depth_jump_m`` between neighbours)."""
     H, W = depth.shape
     wall = np.zeros((H + 2, W + 2), np.uint8)
-    dz = np.zeros((H, W), bool)
-    dz[:, 1:] |= np.abs(np.diff(depth, axis=1)) > depth_jump_m
-    dz[1:, :] |= np.abs(np.diff(depth, axis=0)) > depth_jump_m
+    dz = depth_jumps(depth, depth_jump_m)
     wall[1:-1, 1:-1] = dz | (depth <= 0)
     img = np.ascontiguousarray(rgb)
     u, v = seed_uv
