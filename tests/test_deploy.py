@@ -140,6 +140,19 @@ def test_two_workers_convert_a_batch_into_one_store(tmp_path: Path) -> None:
     with PrefectStack(tmp_path) as stack:
         stack.worker("w1", limit=1)
         stack.worker("w2", limit=1)
+        # both workers must be polling before the runs exist, or on a loaded machine the
+        # first one up can finish one run and take the second before the other starts
+        deadline = time.monotonic() + 180
+        while True:
+            req = urllib.request.Request(
+                f"{stack.api}/work_pools/egoengine-process/workers/filter", data=b"{}",
+                headers={"Content-Type": "application/json"})
+            with urllib.request.urlopen(req, timeout=20) as resp:
+                online = {w["name"] for w in json.loads(resp.read())}
+            if {"w1", "w2"} <= online:
+                break
+            assert time.monotonic() < deadline, f"workers not online: {online}"
+            time.sleep(1)
         ids = []
         for ep in eps:
             params = {"videos": [str(ep)], "store": str(store), "overrides": FAST,
