@@ -32,6 +32,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# JAX takes 75 % of the GPU at start by default; MuJoCo Warp allocates beside it (its
+# contact and constraint buffers grow with the batch): let both share the card
+os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
 
 def _gpu_name() -> str | None:
@@ -42,9 +45,20 @@ def _gpu_name() -> str | None:
         return None
 
 
-def _controls(pb, batch: int, steps: int, seed: int = 0) -> np.ndarray:
+def _gpu_memory_mb() -> float | None:
+    """Peak bytes in use on the default JAX device (MiB), where the runtime reports it."""
+    try:
+        import jax
+        st = jax.devices()[0].memory_stats() or {}
+        v = st.get("peak_bytes_in_use") or st.get("bytes_in_use")
+        return round(v / 2**20, 1) if v else None
+    except Exception:
+        return None
+
+
+def _controls(pb, batch: int, steps: int, seed: int = 0, start: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    u = pb.reference.ctrl[1:steps + 1]
+    u = pb.reference.ctrl[start + 1:start + steps + 1]
     noise = rng.normal(0.0, 1.0, (batch, steps, u.shape[1])) * np.r_[[0.005] * 3, [0.03] * 3,
                                                                    [0.1] * 12]
     return np.clip(u[None] + noise, pb.scene.ctrl_low, pb.scene.ctrl_high)
@@ -62,14 +76,16 @@ def _time(be, s0, u, min_s: float) -> tuple[float, int]:
 
 
 def _write(a, records, pb, gpu, c) -> None:
-    ratio = {}
     cpu = {r["batch"]: r["steps_per_s"] for r in records if r["backend"] == "cpu"}
-    mjx = {r["batch"]: r["steps_per_s"] for r in records if r["backend"] == "mjx"}
-    for B in sorted(set(cpu) & set(mjx)):
-        ratio[str(B)] = mjx[B] / cpu[B]
-    if cpu and mjx:
-        ratio["best_vs_best"] = max(mjx.values()) / max(cpu.values())
-    out = dict(records=records, ratio_mjx_over_cpu=ratio, meta=dict(
+    ratios = {}
+    for name in sorted({r["backend"] for r in records} - {"cpu"}):
+        gpu_b = {r["batch"]: r["steps_per_s"] for r in records if r["backend"] == name}
+        ratio = {str(B): gpu_b[B] / cpu[B] for B in sorted(set(cpu) & set(gpu_b))}
+        if cpu and gpu_b:
+            ratio["best_vs_best"] = max(gpu_b.values()) / max(cpu.values())
+        ratios[name] = ratio
+    out = dict(records=records, ratio_mjx_over_cpu=ratios.get("mjx", {}),
+               ratio_over_cpu=ratios, meta=dict(
         command=" ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), gpu=gpu,
         machine=f"{platform.node()} {platform.machine()} {os.cpu_count()} cores",
         scene=pb.scene.info, case=c.name, config=a.config, overrides=a.overrides,
@@ -83,7 +99,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", required=True)
     ap.add_argument("--backends", default="cpu")
     ap.add_argument("--cpu-batches", default="1,16,64,256,1024,4096")
-    ap.add_argument("--mjx-batches", default="256,1024,4096")
+    ap.add_argument("--mjx-batches", default="256,1024,4096",
+                    help="batch sizes of the GPU backends (mjx, warp)")
     ap.add_argument("--steps", type=int, default=20, help="control steps per rollout")
     ap.add_argument("--case", default="benchmarks/.suite/mustard_0")
     ap.add_argument("--threads", type=int, default=0)
@@ -95,7 +112,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
 
     from engine.config import load_config
-    from engine.sim import CPURollout, MJXRollout, load_problem
+    from engine.sim import CPURollout, load_problem
+    from engine.sim.rollout import make_backend
 
     cfg = load_config(a.config, a.overrides)
     c = Path(a.case)
@@ -117,19 +135,22 @@ def main(argv=None) -> int:
                 continue
             u = _controls(pb, B, a.steps)
             compile_s = None
-            if backend == "mjx":
+            if backend != "cpu":
                 t0 = time.perf_counter()
-                be = MJXRollout(pb.scene)  # one compiled function per (batch, horizon)
+                be = make_backend(pb.scene, backend)  # one compile per (batch, horizon)
                 be.rollout(s0, u)
                 compile_s = time.perf_counter() - t0
                 import jax
                 device = f"{jax.devices()[0].platform} {gpu or jax.devices()[0]}"
             dt, reps = _time(be, s0, u, a.min_seconds)
+            mem = _gpu_memory_mb() if backend != "cpu" else None
             rec = dict(backend=backend, batch=B, steps_per_s=B * a.steps * S / dt,
                        control_steps_per_s=B * a.steps / dt, device=device,
                        seconds_per_call=dt, repeats=reps, horizon=a.steps, substeps=S)
             if compile_s is not None:
                 rec["compile_s"] = round(compile_s, 1)
+            if mem is not None:
+                rec["gpu_peak_mb"] = mem
             records.append(rec)
             print(json.dumps(rec), flush=True)
             _write(a, records, pb, gpu, c)  # partial results survive a timeout

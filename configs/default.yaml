@@ -95,7 +95,7 @@ sim:                            # the simulated twin (engine/sim, docs/solve.md)
 
 solve:                          # the solvers (engine/solve, docs/solve.md)
   mode: mpc                     # replay | mpc | rl | adaptive (per chunk: replay, else mpc, else rl)
-  backend: cpu                  # cpu (mujoco.rollout) | mjx (jax.jit + vmap)
+  backend: cpu                  # cpu (mujoco.rollout) | mjx (jax.jit + vmap) | warp (MJX on MuJoCo Warp) | auto
   threads: 0                    # CPU backend threads (0 = all cores)
   chunk_steps: 20               # H: control steps per chunk
   window_chunks: 2              # optimisation window: current + next chunk
@@ -148,3 +148,17 @@ solve:                          # the solvers (engine/solve, docs/solve.md)
     mass_scale: [1.0, 1.0]      # object mass (and inertia) scale U(lo, hi)
   preview: true                 # write preview.mp4
   preview_width: 480            # preview video width in pixels
+visual:                         # the visual branch (engine/visual, docs/visual.md)
+  dilate_px: 4                  # grow the arm/hand mask by this many pixels before removal
+  inpainter: propagate          # propagate (other frames via depth + poses, then OpenCV) | opencv | module:callable
+  propagate_sources: 10         # source frames tried per frame (nearest in time first)
+  propagate_max_offset: 128     # farthest source frame (frames)
+  depth_tolerance_m: 0.01       # a source pixel is used when its depth agrees within this (+1 %)
+  opencv_radius_px: 3           # cv2.inpaint radius for what no source covers
+  opencv_method: telea          # telea | ns
+  mask_method: segmentation     # segmentation (one geom-id pass) | differential (the paper's two passes)
+  feather_px: 0.0               # Gaussian sigma (px) of the blend mask's edge; 0 = hard
+  fd_encoder: resnet18          # resnet18 | pixels (feature encoder of the Fréchet distance)
+  fd_weights: null              # a torchvision ResNet-18 state dict (.pth); null = seeded random init
+  fd_image_px: 112              # encoder input size (px)
+  preview: true                 # write side_by_side.mp4 (human | removed | robot)

@@ -108,6 +108,25 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)
     p.set_defaults(func=cmd_solve)
 
+    p = sub.add_parser("render", help="the robot observation video: remove the human, "
+                       "render the robot at the executed trajectory, blend",
+                       description="The visual branch (docs/visual.md). Writes "
+                       "observation.mp4, removed.mp4, masks.npz, side_by_side.mp4 and "
+                       "render.json; for a synthetic episode also metrics.json (PSNR / SSIM "
+                       "of the removed region, human pixels left, visible-mask IoU, fps, "
+                       "Fréchet distances) and real_robot.mp4.")
+    p.add_argument("episode", metavar="EPISODE", help="episode folder")
+    p.add_argument("--trajectory", metavar="FILE",
+                   help="the solver's solve.npz (default: EPISODE/../<id>_solve/solve.npz)")
+    p.add_argument("--twin", metavar="DIR", help="twin artifacts (default: EPISODE/../<id>_twin)")
+    p.add_argument("--retarget", metavar="DIR",
+                   help="retarget artifacts (default: EPISODE/../<id>_retarget)")
+    p.add_argument("--no-truth", action="store_true",
+                   help="skip the ground-truth metrics of a synthetic episode")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: EPISODE/../<id>_render)")
+    _add_config_args(p)
+    p.set_defaults(func=cmd_render)
+
     p = sub.add_parser("config", help="inspect the configuration")
     config_sub = p.add_subparsers(dest="config_command", metavar="ACTION", required=True)
     p = config_sub.add_parser("show", help="print the resolved configuration as YAML")
@@ -367,6 +386,38 @@ def cmd_solve(args: argparse.Namespace) -> int:
             progress.close()
 
     return _stage_command(args, "solve", run, (EpisodeError, SceneError))
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    """``egoengine render EPISODE``: the visual branch (engine.visual)."""
+    import warnings
+
+    from engine.episode import EpisodeError
+    from engine.sim import SceneError
+    from engine.synth.truth import TruthError
+    from engine.visual.run import RenderError, run_render
+
+    ep = Path(args.episode).absolute()
+    twin = Path(args.twin) if args.twin else ep.parent / f"{ep.name}_twin"
+    ret = Path(args.retarget) if args.retarget else ep.parent / f"{ep.name}_retarget"
+    traj = (Path(args.trajectory) if args.trajectory
+            else ep.parent / f"{ep.name}_solve" / "solve.npz")
+    progress = Progress()
+
+    def run(cfg, out):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # they are in render.json and printed below
+                s = run_render(ep, twin, ret, traj, out, cfg, progress=progress,
+                               truth=False if args.no_truth else None)
+        finally:
+            progress.close()
+        for w in s["warnings"]:
+            print(f"egoengine render: warning: {w}", file=sys.stderr)
+        return s
+
+    return _stage_command(args, "render", run, (EpisodeError, SceneError, RenderError,
+                                                 TruthError))
 
 
 # ----------------------------------------------------------------------------- config

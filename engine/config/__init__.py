@@ -2,8 +2,9 @@
 
 from .loader import ConfigError, config_hash, dump_config, load_config, parse_value
 from .models import (DomainRandConfig, EngineConfig, MPCConfig, ObjectiveConfig, RLConfig,
-                     RetargetConfig, SimConfig, SolveConfig, SynthConfig, TwinConfig)
+                     RetargetConfig, SimConfig, SolveConfig, SynthConfig, TwinConfig,
+                     VisualConfig)
 
 __all__ = ["ConfigError", "DomainRandConfig", "EngineConfig", "MPCConfig", "ObjectiveConfig", "RLConfig",
-           "RetargetConfig", "SimConfig", "SolveConfig", "SynthConfig", "TwinConfig",
+           "RetargetConfig", "SimConfig", "SolveConfig", "SynthConfig", "TwinConfig", "VisualConfig",
            "config_hash", "dump_config", "load_config", "parse_value"]

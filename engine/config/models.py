@@ -273,7 +273,7 @@ class SolveConfig(BaseModel):
     model_config = SECTION_CONFIG
 
     mode: Literal["replay", "mpc", "rl", "adaptive"] = "mpc"
-    backend: Literal["cpu", "mjx"] = "cpu"
+    backend: Literal["cpu", "mjx", "warp", "auto"] = "cpu"  # auto: warp > mjx > cpu
     threads: Annotated[StrictInt, Field(ge=0, le=512)] = 0  # CPU backend; 0 = all cores
     chunk_steps: Annotated[StrictInt, Field(ge=1, le=1000)] = 20
     window_chunks: Annotated[StrictInt, Field(ge=1, le=8)] = 2
@@ -291,6 +291,30 @@ class SolveConfig(BaseModel):
     preview_width: EvenPx = 480
 
 
+class VisualConfig(BaseModel):
+    """The visual branch (engine/visual): human removal, robot render, blending, FD."""
+
+    model_config = SECTION_CONFIG
+
+    dilate_px: Annotated[StrictInt, Field(ge=0, le=64)] = 4  # grow the arm/hand mask
+    # propagate: background from other frames (depth + camera poses), then OpenCV;
+    # opencv: per-frame OpenCV only; or a registered / module:callable learned inpainter
+    inpainter: str = "propagate"
+    propagate_sources: Annotated[StrictInt, Field(ge=0, le=64)] = 10  # frames tried per frame
+    propagate_max_offset: Annotated[StrictInt, Field(ge=1)] = 128  # frames
+    depth_tolerance_m: Annotated[StrictFloat, Field(gt=0)] = 0.01
+    opencv_radius_px: Annotated[StrictInt, Field(ge=1, le=32)] = 3
+    opencv_method: Literal["telea", "ns"] = "telea"
+    # visible-robot mask: segmentation = one geom-id pass; differential = the paper's two
+    # colour passes (robot hidden / shown, objects opaque in both), mask = difference > 0
+    mask_method: Literal["segmentation", "differential"] = "segmentation"
+    feather_px: Annotated[StrictFloat, Field(ge=0)] = 0.0  # Gaussian sigma of the mask edge
+    fd_encoder: Literal["resnet18", "pixels"] = "resnet18"
+    fd_weights: str | None = None  # torchvision-layout ResNet-18 state dict (.pth); None: seeded
+    fd_image_px: Annotated[StrictInt, Field(ge=32, le=512)] = 112  # encoder input size
+    preview: StrictBool = True  # write side_by_side.mp4
+
+
 class EngineConfig(BaseModel):
     """The whole configuration: one field per section. Adding a section is one line here."""
 
@@ -301,3 +325,4 @@ class EngineConfig(BaseModel):
     retarget: RetargetConfig = Field(default_factory=RetargetConfig)
     sim: SimConfig = Field(default_factory=SimConfig)
     solve: SolveConfig = Field(default_factory=SolveConfig)
+    visual: VisualConfig = Field(default_factory=VisualConfig)

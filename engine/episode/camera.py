@@ -1,7 +1,7 @@
 """Pinhole intrinsics of the episode camera (``camera.json``).
 
 Camera frame is OpenCV's: x right, y down, z forward (optical axis); pixels (u, v) with
-(0, 0) at the top-left corner of the top-left pixel; K in pixels.
+(0, 0) at the centre of the top-left pixel (OpenCV's convention); K in pixels.
 """
 
 from __future__ import annotations
@@ -51,10 +51,12 @@ class CameraIntrinsics:
 
     @classmethod
     def from_fov(cls, width: int, height: int, fovy_deg: float) -> CameraIntrinsics:
-        """Square pixels, principal point at the image centre, vertical field of view in
-        degrees (as MuJoCo cameras define it)."""
+        """Square pixels, principal point at the image centre ((W − 1)/2, (H − 1)/2 with
+        pixel centres at integers), vertical field of view in degrees (as MuJoCo cameras
+        define it)."""
         f = 0.5 * height / math.tan(math.radians(fovy_deg) / 2.0)
-        return cls(width, height, np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1]]))
+        return cls(width, height, np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2],
+                                            [0, 0, 1]]))
 
     @property
     def fx(self) -> float:

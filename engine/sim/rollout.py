@@ -236,11 +236,128 @@ class MJXRollout:
                                                         np.asarray(ot, bool)))
 
 
+class MJXWarpRollout:
+    """MJX's Warp implementation (``mjx.put_model(m, impl="warp")``: MuJoCo Warp kernels
+    called from JAX through FFI), ``jit(vmap)`` over the batch as :class:`MJXRollout`.
+    Needs ``warp-lang`` and a CUDA GPU. Contact flags come from the scene's contact
+    sensors, as on the CPU backend. The contact and constraint buffers are sized from the
+    JAX implementation's (its per-world maximum), so no contact is dropped; a batch size
+    compiles once. One model variant only (no domain randomisation here yet)."""
+
+    name = "warp"
+
+    def __init__(self, scene: SimScene, variants: list[mujoco.MjModel] | None = None) -> None:
+        import jax
+        from mujoco import mjx
+
+        if variants is not None and len(variants) > 1:
+            raise NotImplementedError(
+                "the warp rollout backend runs one model variant; use backend cpu or mjx "
+                "for domain-randomised rollouts")
+        self.scene = scene
+        m = scene.model
+        self._m = m
+        self._mx = mjx.put_model(m, impl="warp")
+        d_jax = mjx.make_data(scene.model_no_contact_sensors or m, impl="jax")
+        impl = d_jax._impl if hasattr(d_jax, "_impl") else d_jax
+        self.ncon_per_world = int(impl.contact.dist.shape[0])
+        self.njmax = max(int(impl.efc_J.shape[0]), 1)
+        self.device = str(jax.devices()[0])
+        self.steps_simulated = 0
+        self._fns: dict[int, object] = {}
+
+    def _fn(self, B: int):
+        if B in self._fns:
+            return self._fns[B]
+        import jax
+        from mujoco import mjx
+
+        m, mx, S = self._m, self._mx, self.scene.substeps
+        naconmax, njmax = B * self.ncon_per_world, self.njmax
+
+        def batched(qpos, qvel, ctrl):
+            def init(q, v, u):
+                d = mjx.make_data(m, impl="warp", naconmax=naconmax, njmax=njmax)
+                return d.replace(qpos=q, qvel=v, ctrl=u)
+
+            d = jax.vmap(init)(qpos, qvel, ctrl[:, 0])
+            d = jax.vmap(mjx.forward, in_axes=(None, 0))(mx, d)
+            step = jax.vmap(mjx.step, in_axes=(None, 0))
+
+            def control_step(d, u):
+                d = d.replace(ctrl=u)
+                d = jax.lax.fori_loop(0, S, lambda _, x: step(mx, x), d)
+                return d, (d.time, d.qpos, d.qvel, d.sensordata)
+
+            _, out = jax.lax.scan(control_step, d, jax.numpy.swapaxes(ctrl, 0, 1))
+            return tuple(jax.numpy.swapaxes(x, 0, 1) for x in out)
+
+        self._fns[B] = jax.jit(batched)
+        return self._fns[B]
+
+    def rollout(self, state0: np.ndarray, ctrl: np.ndarray,
+                variant: np.ndarray | None = None) -> Trajectory:
+        import jax.numpy as jnp
+        if variant is not None and np.any(np.asarray(variant) != 0):
+            raise NotImplementedError("the warp rollout backend runs one model variant")
+        m = self.scene.model
+        ctrl = np.asarray(ctrl, np.float32)
+        B, T, _ = ctrl.shape
+        state0 = np.broadcast_to(np.atleast_2d(state0), (B, state0.shape[-1]))
+        nq, nv = m.nq, m.nv
+        t, q, v, sd = self._fn(B)(jnp.asarray(state0[:, 1:1 + nq], jnp.float32),
+                                  jnp.asarray(state0[:, 1 + nq:1 + nq + nv], jnp.float32),
+                                  jnp.asarray(ctrl))
+        t, q, v, sd = (np.asarray(x, np.float64) for x in (t, q, v, sd))
+        state = np.repeat(state0[:, None, :], T, axis=1)
+        state[..., 0] = state0[:, None, 0] + t
+        state[..., 1:1 + nq] = q
+        state[..., 1 + nq:1 + nq + nv] = v
+        self.steps_simulated += B * T
+        return _sensors_to_traj(self.scene, state, sd)
+
+
+BACKENDS = ("cpu", "mjx", "warp")
+
+
+def gpu_available() -> bool:
+    """True when JAX sees a CUDA GPU (JAX is imported only if it is installed)."""
+    try:
+        import jax
+        return any(d.platform == "gpu" for d in jax.devices())
+    except Exception:
+        return False
+
+
+def resolve_backend(name: str) -> tuple[str, str]:
+    """``name`` or, for ``auto``, the fastest backend this machine can run, and why:
+    ``warp`` on a CUDA GPU with ``warp-lang`` installed, else ``mjx`` on a GPU, else
+    ``cpu``."""
+    if name != "auto":
+        return name, f"rollout backend {name} (configured)"
+    if not gpu_available():
+        return "cpu", "rollout backend auto -> cpu: JAX sees no GPU on this machine"
+    try:
+        import warp  # noqa: F401
+    except ImportError:
+        return "mjx", "rollout backend auto -> mjx: GPU found, warp-lang not installed"
+    return "warp", "rollout backend auto -> warp: GPU and warp-lang found"
+
+
 def make_backend(scene: SimScene, name: str = "cpu", threads: int = 0,
                  variants: list[mujoco.MjModel] | None = None) -> RolloutBackend:
-    """The backend called ``name`` (``cpu`` | ``mjx``) for ``scene``."""
+    """The backend called ``name`` (``cpu`` | ``mjx`` | ``warp`` | ``auto``) for ``scene``."""
+    auto = name == "auto"
+    name, why = resolve_backend(name)
+    if auto and name == "warp" and variants is not None and len(variants) > 1:
+        name, why = "mjx", why.replace("-> warp", "-> mjx") + " (warp runs one model variant)"
+    if name != "cpu" or auto:
+        import logging
+        logging.getLogger("egoengine.sim").info(why)
     if name == "cpu":
         return CPURollout(scene, threads, variants)
     if name == "mjx":
         return MJXRollout(scene, variants)
-    raise ValueError(f"unknown rollout backend {name!r}; expected cpu or mjx")
+    if name == "warp":
+        return MJXWarpRollout(scene, variants)
+    raise ValueError(f"unknown rollout backend {name!r}; expected one of {', '.join(BACKENDS)}")

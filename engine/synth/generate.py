@@ -183,7 +183,8 @@ def synthesize(task: str, seed: int, out_dir: str | Path, cfg: SynthConfig | Non
         extra = dict(seed=seed, generator="engine.synth", task_success=success["success"],
                      hand_length_m=hand.hand_length_m, table_top_z_m=zt,
                      keypoint_noise_m=cfg.keypoint_noise_m, hfov_deg=cfg.hfov_deg,
-                     plan=[dict(t_s=k.t, phase=k.label) for k in plan.keyframes])
+                     plan=[dict(t_s=k.t, phase=k.label) for k in plan.keyframes],
+                     seconds=seconds, synth_config=cfg.model_dump(mode="json"))
         with EpisodeWriter(out_dir, episode_id=f"{task}_seed{seed}", source=SOURCE, task=task,
                            fps=fps, camera=cam, hands=[spec.hand_side],
                            task_object=setup.task_object, prompt_point=prompt,

@@ -12,6 +12,9 @@ import mujoco
 import numpy as np
 
 
+HIDDEN_GROUP = 5
+
+
 class FrameRenderer:
     """Renders (rgb uint8 [H,W,3], depth float32 [H,W] m) and geom-id maps [H,W] int32."""
 
@@ -26,6 +29,7 @@ class FrameRenderer:
         self._ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
         self._scene = mujoco.MjvScene(model, maxgeom=2000)
         self._opt = mujoco.MjvOption()
+        self._opt.geomgroup[HIDDEN_GROUP] = 0  # geoms moved there are not drawn (truth renders)
         self._cam = mujoco.MjvCamera()
         self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._rect = mujoco.MjrRect(0, 0, width, height)
