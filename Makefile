@@ -5,6 +5,9 @@ PYTHON ?= python3
 # Installed before the package: a bare `torch` requirement would pull a multi-GB CUDA build.
 TORCH_SPEC ?= torch==2.13.0
 DEMO_OUT ?= demo_out/mustard_seed0
+DEMO_STORE ?= demo_out/store
+# 320 x 240 keeps the demo to a few minutes on a laptop CPU (synth default: 640 x 480)
+DEMO_SIZE ?= synth.width=320 synth.height=240
 STAMP := $(VENV)/.egoengine-installed
 
 # Offscreen MuJoCo rendering (CPU llvmpipe here, the GPU on a CUDA worker).
@@ -50,18 +53,16 @@ egl:
 	fi
 
 demo: bootstrap
-	$(VENV)/bin/egoengine synth --task mustard --seed 0 --out $(DEMO_OUT)
-	$(VENV)/bin/egoengine twin $(DEMO_OUT) > $(DEMO_OUT)_twin.log
-	$(VENV)/bin/egoengine retarget $(DEMO_OUT) > $(DEMO_OUT)_retarget.log
-	$(VENV)/bin/egoengine solve $(DEMO_OUT) --mode replay --out $(DEMO_OUT)_replay > $(DEMO_OUT)_replay.log
-	$(VENV)/bin/egoengine solve $(DEMO_OUT) --mode mpc > $(DEMO_OUT)_solve.log
+	$(VENV)/bin/egoengine synth --task mustard --seed 0 --out $(DEMO_OUT) $(DEMO_SIZE)
+	$(VENV)/bin/egoengine convert $(DEMO_OUT) --store $(DEMO_STORE)
 	@echo
 	@echo "Episode written to $(DEMO_OUT) (check it: $(VENV)/bin/egoengine validate $(DEMO_OUT))"
-	@echo "Preview (contact sheet and side-by-side video):"
+	@echo "Synthetic preview (contact sheet and side-by-side video):"
 	@ls -1 $(DEMO_OUT)/preview/* 2>/dev/null | sed 's/^/  /' | grep . \
 	  || echo "  (no preview written; synth.preview=false?)"
-	@echo "Human hand vs retargeted XHand: $(DEMO_OUT)_retarget/overlay.mp4"
-	@$(VENV)/bin/python -c "import json; [print(f'Solved ({m}): success={s[\"success\"]} step={s[\"step\"]:.2f} reward={s[\"reward\"]:.2f} sim_steps={s[\"sim_steps\"]} -> {d}/preview.mp4') for m, d in (('replay', '$(DEMO_OUT)_replay'), ('mpc', '$(DEMO_OUT)_solve')) for s in [json.load(open(d + '/solve.json'))]]"
+	@echo "Converted through every stage into the dataset store $(DEMO_STORE):"
+	@$(VENV)/bin/egoengine store info $(DEMO_STORE)
+	@$(VENV)/bin/egoengine report $(DEMO_STORE)
 
 test: bootstrap chromium
 	$(VENV)/bin/python -m pytest -q

@@ -162,3 +162,4 @@ visual:                         # the visual branch (engine/visual, docs/visual.
   fd_weights: null              # a torchvision ResNet-18 state dict (.pth); null = seeded random init
   fd_image_px: 112              # encoder input size (px)
   preview: true                 # write side_by_side.mp4 (human | removed | robot)
+  measure: true                 # synthetic episodes: metrics.json against the world's truth

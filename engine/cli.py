@@ -127,6 +127,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)
     p.set_defaults(func=cmd_render)
 
+    p = sub.add_parser("report", help="an HTML report of a dataset store (side-by-side "
+                       "frames, metrics, links to the videos)")
+    p.add_argument("store", metavar="STORE", help="dataset store folder")
+    p.add_argument("--out", metavar="FILE", help="report path (default: STORE/report.html)")
+    p.set_defaults(func=cmd_report, config=None, overrides=[])
+
     p = sub.add_parser("config", help="inspect the configuration")
     config_sub = p.add_subparsers(dest="config_command", metavar="ACTION", required=True)
     p = config_sub.add_parser("show", help="print the resolved configuration as YAML")
@@ -418,6 +424,19 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     return _stage_command(args, "render", run, (EpisodeError, SceneError, RenderError,
                                                  TruthError))
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """``egoengine report STORE``: write the HTML report, print its path."""
+    from engine.report import write_report
+    from engine.store.store import StoreError
+    try:
+        path = write_report(args.store, args.out)
+    except StoreError as e:
+        print(f"egoengine report: error: {e}", file=sys.stderr)
+        return EXIT_FAILED
+    print(f"report: {path}")
+    return EXIT_OK
 
 
 # ----------------------------------------------------------------------------- config

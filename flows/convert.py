@@ -1,8 +1,8 @@
 """The convert flow: egocentric episode folders -> robot demonstrations, one chain per video.
 
-The per-video DAG (``*``: not wired yet; each lands as one line in ``CHAIN``)::
+The per-video DAG (each stage is one line in ``CHAIN``)::
 
-    ingest ──► twin ──► retarget ──► solve ──► render/blend* ──► commit*
+    ingest ──► twin ──► retarget ──► solve ──► render/blend ──► commit
     (check)    (depth,  (mink IK)    (Replay   (inpaint,         (into the
                masks,                or MPC on robot render,     dataset
                poses)                rollouts) blend)            store)
@@ -29,7 +29,9 @@ from pydantic import BaseModel, Field
 from engine.config import EngineConfig, load_config
 from engine.pipeline import Manifest
 from engine.store.store import DatasetStore
+from tasks.commit import commit
 from tasks.ingest import ingest
+from tasks.render import render
 from tasks.retarget import retarget
 from tasks.solve import solve
 from tasks.stages import for_store, stage_of
@@ -44,9 +46,9 @@ CHAIN: list[Task[..., Manifest]] = [
     ingest,  # validate the folder, record id/task/frames/content hash
     twin,  # depth, masks, object 6D poses, alignment             (engine/twin)
     retarget,  # human -> XHand reference trajectory, mink IK     (engine/retarget)
-    solve,  # Replay or chunked MPC on simulator rollouts          (engine/solve)
-    # render,    human removal + robot render + blend           (engine/visual)
-    # commit,    write the episode into the dataset store       (engine/store)
+    solve,  # Replay / MPC / RL / adaptive on simulator rollouts   (engine/solve)
+    render,  # human removal + robot render + blend               (engine/visual)
+    commit,  # write the episode into the dataset store           (engine/store)
 ]
 
 
@@ -134,6 +136,7 @@ def episode_row(video: str, futures: dict[str, PrefectFuture[Manifest]]) -> dict
     stages: dict[str, str] = {}
     keys: dict[str, str] = {}
     solve: dict[str, Any] | None = None
+    render: dict[str, Any] | None = None
     error: str | None = None
     episode = Path(video).name
     for name, future in futures.items():
@@ -149,6 +152,12 @@ def episode_row(video: str, futures: dict[str, PrefectFuture[Manifest]]) -> dict
                 sm = manifest["summary"]
                 solve = {k: sm.get(k) for k in ("mode", "success", "step", "reward", "cost",
                                                 "sim_steps")}
+            elif name == "render":
+                rm = manifest["summary"]
+                render = {"fps": rm.get("fps"),
+                          "robot_visible_frames": rm.get("robot_visible_frames"),
+                          **{k: v for k, v in (rm.get("metrics") or {}).items()
+                             if k in ("removed_psnr_db", "visible_mask_iou")}}
         elif error is None:
             error = f"{name}: {_failure_text(state)}"
     if error is not None:
@@ -158,7 +167,7 @@ def episode_row(video: str, futures: dict[str, PrefectFuture[Manifest]]) -> dict
     else:
         status = "ok"
     return {"episode": episode, "path": video, "status": status, "error": error,
-            "stages": stages, "keys": keys, "solve": solve}
+            "stages": stages, "keys": keys, "solve": solve, "render": render}
 
 
 def _failure_text(state: State[Any]) -> str:

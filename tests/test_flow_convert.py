@@ -34,9 +34,10 @@ pytestmark = pytest.mark.filterwarnings("ignore:The opentelemetry._logs module:D
 REPO = Path(__file__).resolve().parents[1]
 TINY = SynthConfig(width=96, height=72, preview=False, write_stereo=False,
                    write_object_poses=True)
-STAGES = ("ingest", "twin", "retarget", "solve")
-#: keep the flow tests quick: replay instead of MPC, no videos
-FAST = ("solve.mode=replay", "solve.preview=false", "retarget.overlay_video=false")
+STAGES = ("ingest", "twin", "retarget", "solve", "render", "commit")
+#: keep the flow tests quick: replay instead of MPC, no videos, no truth metrics
+FAST = ("solve.mode=replay", "solve.preview=false", "retarget.overlay_video=false",
+        "visual.preview=false", "visual.measure=false")
 
 
 def all_(state: str) -> dict[str, str]:
@@ -78,6 +79,12 @@ def test_rerun_is_cached(sources: dict[str, Path], tmp_path: Path) -> None:
     assert [rows[n]["status"] for n in "ab"] == ["ok", "ok"]
     assert [rows[n]["stages"] for n in "ab"] == [all_("Completed")] * 2
     assert rows["a"]["solve"]["mode"] == "replay" and rows["a"]["solve"]["sim_steps"] > 100
+    # commit: both episodes are in the dataset store, with observation frames and masks
+    from engine.store.store import DatasetStore
+    ds = DatasetStore(store)
+    infos = {e.id: e for e in ds.episodes()}
+    assert set(infos) == {rows["a"]["episode"], rows["b"]["episode"]}
+    assert rows["a"]["render"]["robot_visible_frames"] > 0
     assert rows["a"]["episode"] == "mustard_seed0" and rows["b"]["episode"] == "hammer_seed1"
     artifacts = ArtifactStore(store)
     manifest = artifacts.lookup("ingest", rows["a"]["keys"]["ingest"])
@@ -92,7 +99,8 @@ def test_rerun_is_cached(sources: dict[str, Path], tmp_path: Path) -> None:
 
     # a solver setting recomputes solve only, never twin or retarget
     state, solver = run([a], store, "solve.objective.contact_bonus=0.5")
-    assert solver["a"]["stages"] == {**all_("Cached"), "solve": "Completed"}
+    assert solver["a"]["stages"] == {**all_("Cached"), "solve": "Completed",
+                                     "render": "Completed", "commit": "Completed"}
     assert solver["a"]["keys"]["twin"] == rows["a"]["keys"]["twin"]
     assert solver["a"]["keys"]["solve"] != rows["a"]["keys"]["solve"]
 
@@ -265,7 +273,8 @@ def test_kill9_mid_conversion_then_resume(sources: dict[str, Path], tmp_path: Pa
     assert not [p for p in solve_dir.glob("*") if not p.name.startswith(".")]  # nothing half-done
 
     state, rows = run([ep], store, *slow)
-    assert rows["ep"]["stages"] == {**all_("Cached"), "solve": "Completed"}
+    assert rows["ep"]["stages"] == {**all_("Cached"), "solve": "Completed",
+                                    "render": "Completed", "commit": "Completed"}
     assert {s: [rows["ep"]["keys"][s]] for s in committed} == committed
     summary = artifacts.lookup("solve", rows["ep"]["keys"]["solve"])["summary"]
     assert summary["resumed_at"] >= 20  # the committed chunks were not solved again

@@ -313,6 +313,7 @@ class VisualConfig(BaseModel):
     fd_weights: str | None = None  # torchvision-layout ResNet-18 state dict (.pth); None: seeded
     fd_image_px: Annotated[StrictInt, Field(ge=32, le=512)] = 112  # encoder input size
     preview: StrictBool = True  # write side_by_side.mp4
+    measure: StrictBool = True  # synthetic episodes: metrics against the world's truth
 
 
 class EngineConfig(BaseModel):

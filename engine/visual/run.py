@@ -9,6 +9,7 @@ Outputs in ``out_dir`` (docs/formats.md):
   bit-packed [N,H,ceil(W/8)] with their ``*_shape``;
 * ``side_by_side.mp4`` — human | removed | robot, labelled (``visual.preview``);
 * ``render.json`` — summary (frames, resolution, timings, fps, warnings);
+* ``truth_masks.npz`` — only with ground truth: the true visible-robot and human masks;
 * ``metrics.json`` — only with ground truth: ``removed_psnr_db``, ``removed_ssim``,
   ``human_pixels_left``, ``visible_mask_iou``, ``fps``, and the Fréchet distances to the
   "real robot" frames of the human video, an EgoMimic-style masked video and ours.
@@ -75,10 +76,11 @@ def _hand_masks(twin_dir: Path, n: int, H: int, W: int) -> np.ndarray:
 
 
 def read_masks(path: str | Path) -> dict[str, np.ndarray]:
-    """``masks.npz`` → {"removal": [N,H,W] bool, "robot": [N,H,W] bool}."""
+    """``masks.npz`` → {"removal": [N,H,W] bool, "robot": [N,H,W] bool} (``truth_masks.npz``
+    → {"robot", "human"}: the true visible-robot and human masks)."""
     out = {}
     with np.load(path) as z:
-        for k in ("removal", "robot"):
+        for k in [f[:-6] for f in z.files if f.endswith("_shape")]:
             n, h, w = (int(x) for x in z[f"{k}_shape"])
             out[k] = np.unpackbits(z[k], axis=-1, count=w).astype(bool).reshape(n, h, w)
     return out
@@ -100,7 +102,8 @@ def run_render(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: str 
                trajectory: str | Path, out_dir: str | Path, cfg: EngineConfig | None = None,
                progress: Progress | None = None, truth: bool | None = None) -> dict:
     """Run the visual branch; returns the summary written to ``render.json``. ``truth``:
-    measure against the synthetic world (default: when the episode has ground truth)."""
+    measure against the synthetic world (default: ``visual.measure`` and the episode has
+    ground truth)."""
     cfg = cfg or EngineConfig()
     vc = cfg.visual
     episode_dir, twin_dir, out = Path(episode_dir), Path(twin_dir), Path(out_dir)
@@ -163,7 +166,8 @@ def run_render(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: str 
                                   write=round(t3 - t2, 2), total=round(t3 - t0, 2)),
                    warnings=warns, version=VERSION, config=vc.model_dump(mode="json"))
     if truth is None:
-        truth = ep.has_gt and (ep.meta.extra or {}).get("generator") == "engine.synth"
+        truth = vc.measure and ep.has_gt and \
+            (ep.meta.extra or {}).get("generator") == "engine.synth"
     if truth:
         summary["metrics"] = measure(ep, scene, states, T_sim_world, T_sim_cam, rgb, removal,
                                      removed, obs, M, R, cfg, fps, out, progress)
@@ -206,6 +210,10 @@ def measure(ep, scene, states, T_sim_world, T_sim_cam, rgb, removal, removed, ob
         robot_pixels_true=int(vis.sum()), robot_pixels_ours=int(M.sum()))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     _write_video(out / "real_robot.mp4", real, ep.fps)
+    np.savez_compressed(out / "truth_masks.npz", robot=np.packbits(vis, axis=-1),
+                        robot_shape=np.array(vis.shape, np.int64),
+                        human=np.packbits(gt_human, axis=-1),
+                        human_shape=np.array(gt_human.shape, np.int64))
     return metrics
 
 

@@ -1,0 +1,106 @@
+"""The last two stages: RENDER (engine.visual: human removal, robot render, blend) and
+COMMIT (the episode into the dataset store, engine.store).
+
+RENDER reads the episode, the twin, the retarget (the scene) and the solver's trajectory;
+its key therefore changes with a solver config change (solve and render run again, twin and
+retarget stay cached). COMMIT writes one store episode — the robot observation frames,
+proprioception, actions, object poses, the visible-robot mask, metrics and provenance (the
+keys of every stage it came from) — and records the attempt in its artifact; a re-run with
+the same inputs is Cached and writes nothing.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from engine.config import EngineConfig
+from engine.episode import EpisodeError, read_episode
+
+from .stage import Stage, StageContext
+
+__all__ = ["COMMIT", "RENDER"]
+
+
+def _render(ctx: StageContext) -> dict[str, Any]:
+    from engine.visual.run import run_render
+    assert isinstance(ctx.config, EngineConfig)
+    s = run_render(ctx.input_dir("episode"), ctx.input_dir("twin"), ctx.input_dir("retarget"),
+                   ctx.input_dir("solve") / "solve.npz", ctx.out_dir, ctx.config)
+    s.pop("config", None)  # render.json keeps it
+    return s
+
+
+def _commit(ctx: StageContext) -> dict[str, Any]:
+    import subprocess
+
+    from engine.episode.video import VideoReader
+    from engine.sim import load_problem
+    from engine.store.store import DatasetStore
+    from engine.visual.robot import frame_states, object_poses
+    from engine.visual.run import read_masks
+
+    ep = read_episode(ctx.input_dir("episode"), validate=False)
+    solve_dir, render_dir = ctx.input_dir("solve"), ctx.input_dir("render")
+    with np.load(solve_dir / "solve.npz") as z:
+        qpos, ctrl, T_sim_world = z["qpos"], z["ctrl"], z["T_sim_world"]
+    pb = load_problem(ctx.input_dir("episode"), ctx.input_dir("twin"),
+                      ctx.input_dir("retarget"))
+    N = ep.num_frames
+    states = frame_states(qpos, pb.scene.qpos0, N, where=str(solve_dir / "solve.npz"))
+    proprio = states[:, :18]  # wrist x, y, z (m), roll, pitch, yaw (rad), 12 fingers (rad)
+    # the command that leads from frame t to t + 1; past an early termination (NaN rows)
+    # or the end of the trajectory the last command is held, as the states are
+    action = np.empty((N, ctrl.shape[1]))
+    finite = np.isfinite(ctrl).all(axis=1)
+    n = min(int(np.argmin(finite)) if not finite.all() else len(ctrl), N)
+    action[:n] = ctrl[:n]
+    action[n:] = ctrl[n - 1] if n else pb.scene.qpos0[:ctrl.shape[1]]
+    T_world_sim = np.linalg.inv(T_sim_world)
+    poses = object_poses(pb.scene, states)
+    names = sorted(poses)
+    T_world_obj = np.stack([T_world_sim[None] @ poses[k] for k in names], axis=1)
+    with VideoReader(render_dir / "observation.mp4") as vr:
+        rgb = np.stack([vr.read(i) for i in range(len(vr))])
+    if len(rgb) != N:
+        raise EpisodeError(f"{render_dir / 'observation.mp4'}: {len(rgb)} frames, the "
+                           f"episode {N}")
+    mask = read_masks(render_dir / "masks.npz")["robot"]
+    solve_s = json.loads((solve_dir / "solve.json").read_text())
+    render_s = json.loads((render_dir / "render.json").read_text())
+    metrics = dict(sr=float(bool(solve_s.get("success"))), step=solve_s.get("step"),
+                   reward=solve_s.get("reward"), cost=solve_s.get("cost"),
+                   mode=solve_s.get("mode"), sim_steps=solve_s.get("sim_steps"),
+                   visual=render_s.get("metrics", {}))
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, timeout=5, cwd=Path(__file__).parent).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        rev = ""
+    provenance = dict(stage_keys={name: ctx.manifest(name)["key"]
+                                  for name in ("ingest", "twin", "retarget", "solve", "render")},
+                      episode_hash=ctx.input_hashes["episode"], source_path=str(ep.root),
+                      code_version=rev or "unknown")
+    store = DatasetStore(ctx.artifacts.root)
+    attempt = store.write_episode(
+        ep.id, rgb=rgb, proprio=proprio.astype(np.float32), action=action.astype(np.float32),
+        object_poses=T_world_obj, object_names=names, robot_visible_mask=mask, fps=ep.fps,
+        source=ep.meta.source, task=ep.meta.task, metrics=metrics, provenance=provenance)
+    return dict(episode=ep.id, attempt=attempt, frames=N, sr=metrics["sr"])
+
+
+def _errors() -> tuple[type[BaseException], ...]:
+    from engine.sim import SceneError
+    from engine.synth.truth import TruthError
+    from engine.visual.run import RenderError
+    return (EpisodeError, SceneError, RenderError, TruthError)
+
+
+RENDER = Stage(name="render", version="1", run=_render, config_section=("sim", "visual"),
+               inputs=("episode", "twin", "retarget", "solve"), permanent_errors=_errors())
+COMMIT = Stage(name="commit", version="1", run=_commit, config_section=None,
+               inputs=("episode", "ingest", "twin", "retarget", "solve", "render"),
+               permanent_errors=(EpisodeError, ValueError))

@@ -1,0 +1,85 @@
+"""An HTML report of a dataset store: per committed episode, a strip of side-by-side
+frames (human | removed | robot), the solver and visual metrics, and links to the videos
+and artifacts it came from (the provenance's stage keys point into ``artifacts/``).
+
+    egoengine report STORE [--out STORE/report.html]
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from engine.store.store import DatasetStore
+
+
+def _strip(video: Path, out_png: Path, n: int = 4) -> bool:
+    """``n`` evenly spaced frames of ``video`` stacked vertically into a PNG."""
+    from engine.episode.video import VideoReader
+    if not video.is_file():
+        return False
+    with VideoReader(video) as vr:
+        idx = np.linspace(0, len(vr) - 1, n).astype(int)
+        frames = [vr.read(int(i)) for i in idx]
+    cv2.imwrite(str(out_png), cv2.cvtColor(np.concatenate(frames, 0), cv2.COLOR_RGB2BGR))
+    return True
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return html.escape(str(v))
+
+
+def write_report(store_path: str | Path, out: str | Path | None = None) -> Path:
+    """Write the report (and its PNG strips beside it); returns the HTML path."""
+    store = DatasetStore(store_path, read_only=True)
+    root = Path(store_path).resolve()
+    out = Path(out) if out else root / "report.html"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    assets = out.parent / (out.stem + "_files")
+    assets.mkdir(exist_ok=True)
+    parts = [f"<html><head><meta charset='utf-8'><title>EgoEngine report</title>"
+             "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
+             "td,th{border:1px solid #ccc;padding:2px 8px;text-align:left}"
+             "img{max-width:100%}</style></head><body>",
+             f"<h1>EgoEngine dataset report</h1><p>Store <code>{html.escape(str(root))}"
+             f"</code>: {len(store.episodes())} committed episodes.</p>"]
+    for info in store.episodes():
+        ep = store.open_episode(info.id)
+        keys = ep.provenance.get("stage_keys", {})
+        render_dir = root / "artifacts" / "render" / keys.get("render", "?")
+        solve_dir = root / "artifacts" / "solve" / keys.get("solve", "?")
+        m = dict(ep.metrics)
+        vis = m.pop("visual", {}) or {}
+        parts.append(f"<h2>{html.escape(info.id)} <small>({html.escape(info.task)}, "
+                     f"{info.frames} frames at {info.fps:g} fps, committed "
+                     f"{html.escape(info.committed_at)})</small></h2>")
+        png = assets / f"{info.id}_side_by_side.png"
+        if _strip(render_dir / "side_by_side.mp4", png):
+            parts.append(f"<p><img src='{assets.name}/{png.name}' "
+                         "alt='human | removed | robot'></p>")
+        rows = [("solver " + k, _fmt(v)) for k, v in m.items()]
+        for k, v in vis.items():
+            if isinstance(v, dict):
+                rows += [(f"visual {k} {kk}", _fmt(vv)) for kk, vv in v.items()]
+            else:
+                rows.append((f"visual {k}", _fmt(v)))
+        parts.append("<table><tr><th>metric</th><th>value</th></tr>" + "".join(
+            f"<tr><td>{html.escape(k)}</td><td>{v}</td></tr>" for k, v in rows) + "</table>")
+        links = [(render_dir / f, f) for f in ("side_by_side.mp4", "observation.mp4",
+                                               "removed.mp4", "real_robot.mp4", "render.json")]
+        links += [(solve_dir / f, f"solve {f}") for f in ("preview.mp4", "solve.json")]
+        parts.append("<p>" + " · ".join(
+            f"<a href='{p.as_uri()}'>{html.escape(t)}</a>" for p, t in links if p.is_file())
+            + "</p>")
+        parts.append(f"<p><small>provenance: <code>{html.escape(json.dumps(ep.provenance))}"
+                     "</code></small></p>")
+    parts.append("</body></html>")
+    out.write_text("\n".join(parts), "utf-8")
+    return out
