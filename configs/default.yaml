@@ -95,7 +95,7 @@ sim:                            # the simulated twin (engine/sim, docs/solve.md)
 
 solve:                          # the solvers (engine/solve, docs/solve.md)
   mode: mpc                     # replay | mpc | rl | adaptive (per chunk: replay, else mpc, else rl)
-  backend: cpu                  # cpu (mujoco.rollout) | mjx (jax.jit + vmap) | warp (MJX on MuJoCo Warp) | auto
+  backend: auto                 # auto (warp on a GPU with warp-lang, else mjx on a GPU, else cpu) | cpu | mjx | warp
   threads: 0                    # CPU backend threads (0 = all cores)
   chunk_steps: 20               # H: control steps per chunk
   window_chunks: 2              # optimisation window: current + next chunk

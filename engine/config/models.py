@@ -273,7 +273,8 @@ class SolveConfig(BaseModel):
     model_config = SECTION_CONFIG
 
     mode: Literal["replay", "mpc", "rl", "adaptive"] = "mpc"
-    backend: Literal["cpu", "mjx", "warp", "auto"] = "cpu"  # auto: warp > mjx > cpu
+    # auto: warp on a CUDA GPU with warp-lang, else mjx on a GPU, else cpu (and says so)
+    backend: Literal["cpu", "mjx", "warp", "auto"] = "auto"
     threads: Annotated[StrictInt, Field(ge=0, le=512)] = 0  # CPU backend; 0 = all cores
     chunk_steps: Annotated[StrictInt, Field(ge=1, le=1000)] = 20
     window_chunks: Annotated[StrictInt, Field(ge=1, le=8)] = 2

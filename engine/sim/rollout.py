@@ -353,7 +353,8 @@ def make_backend(scene: SimScene, name: str = "cpu", threads: int = 0,
         name, why = "mjx", why.replace("-> warp", "-> mjx") + " (warp runs one model variant)"
     if name != "cpu" or auto:
         import logging
-        logging.getLogger("egoengine.sim").info(why)
+        log = logging.getLogger("egoengine.sim")
+        (log.warning if auto else log.info)(why)  # auto: always say what was picked
     if name == "cpu":
         return CPURollout(scene, threads, variants)
     if name == "mjx":

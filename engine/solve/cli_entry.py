@@ -34,8 +34,10 @@ def _wrist_quat(q6: np.ndarray) -> np.ndarray:
     return np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
 
 
-def write_result(problem: Problem, res: SolveResult, out: Path, cfg: EngineConfig) -> dict:
-    """Write ``solve.npz`` + ``solve.json`` into ``out``; returns the summary."""
+def write_result(problem: Problem, res: SolveResult, out: Path, cfg: EngineConfig,
+                 backend: str | None = None) -> dict:
+    """Write ``solve.npz`` + ``solve.json`` into ``out``; returns the summary (``backend``:
+    the rollout backend and device it ran on)."""
     out.mkdir(parents=True, exist_ok=True)
     q = res.qpos[:, :18]
     ref = problem.reference
@@ -48,7 +50,7 @@ def write_result(problem: Problem, res: SolveResult, out: Path, cfg: EngineConfi
         tracking_error=res.e, grip=res.contact, T_sim_world=problem.T_sim_world,
         valid_steps=np.int64(res.metrics.tau), qpos=res.qpos)
     summary = dict(episode=problem.episode_id, task=problem.task, side=problem.side,
-                   **res.summary(), scene=problem.scene.info,
+                   **res.summary(), scene=problem.scene.info, backend=backend,
                    config=cfg.solve.model_dump(mode="json"))
     (out / JSON_NAME).write_text(json.dumps(summary, indent=2) + "\n", "utf-8")
     return summary
@@ -122,7 +124,7 @@ def run_solve(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: str |
         if hasattr(backend, "close"):
             backend.close()
     out = Path(out_dir)
-    summary = write_result(problem, res, out, cfg)
+    summary = write_result(problem, res, out, cfg, backend=f"{backend.name} ({backend.device})")
     if cfg.solve.preview:
         render_preview(problem, res, out / PREVIEW_NAME, cfg.solve.preview_width)
         summary["preview"] = str(out / PREVIEW_NAME)
