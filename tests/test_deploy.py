@@ -111,7 +111,8 @@ def _episode(tmp: Path, task: str, seed: int) -> Path:
     return ep
 
 
-FAST = ["solve.mode=replay", "solve.preview=false", "retarget.overlay_video=false"]
+FAST = ["solve.mode=replay", "solve.preview=false", "retarget.overlay_video=false",
+        "visual.preview=false", "visual.measure=false"]
 
 
 def test_deployment_on_a_process_pool(tmp_path: Path) -> None:
@@ -127,7 +128,7 @@ def test_deployment_on_a_process_pool(tmp_path: Path) -> None:
         assert r.returncode == 0, r.stdout + r.stderr + log
         assert "Completed" in r.stdout
         assert "[1/1] flower_seed0: ok" in log
-        for stage in ("ingest", "twin", "retarget", "solve"):
+        for stage in ("ingest", "twin", "retarget", "solve", "render", "commit"):
             assert [p for p in (store / "artifacts" / stage).iterdir()
                     if not p.name.startswith(".")], stage
 
@@ -175,6 +176,8 @@ def test_two_workers_convert_a_batch_into_one_store(tmp_path: Path) -> None:
     # each worker submitted exactly one of the two runs
     ran = {w: [i for i in ids if i in log] for w, log in logs.items()}
     assert sorted(len(v) for v in ran.values()) == [1, 1], ran
-    for stage in ("ingest", "twin", "retarget", "solve"):
+    for stage in ("ingest", "twin", "retarget", "solve", "render", "commit"):
         assert len([p for p in (store / "artifacts" / stage).iterdir()
                     if not p.name.startswith(".")]) == 2, stage
+    from engine.store.store import DatasetStore
+    assert len(DatasetStore(store).episodes()) == 2  # both committed into the one store

@@ -140,8 +140,10 @@ def test_run_from_the_ui_form(deployed, page) -> None:
     assert fr["parameters"]["params"]["videos"] == [str(ep)]
     page.goto(f"{ui}/runs/flow-run/{run_id}")  # the run's page shows it done
     page.get_by_text("Completed").first.wait_for()
-    for stage in ("ingest", "twin", "retarget", "solve"):
+    for stage in ("ingest", "twin", "retarget", "solve", "render", "commit"):
         assert len(_committed(store, stage)) == 1, stage
+    from engine.store.store import DatasetStore
+    assert [e.id for e in DatasetStore(store).episodes()] == ["flower_seed0"]  # in the store
 
 
 def test_retry_a_failed_run_reruns_only_the_failed_episode(deployed, page) -> None:
@@ -154,7 +156,8 @@ def test_retry_a_failed_run_reruns_only_the_failed_episode(deployed, page) -> No
     run_id = _run_from_form(page, ui, api, dep_id, [str(good), str(bad)], str(store))
     fr = _wait_state(api, run_id, {"COMPLETED", "FAILED", "CRASHED"})
     assert fr["state_type"] == "FAILED", fr["state"]
-    before = {s: _committed(store, s) for s in ("ingest", "twin", "retarget", "solve")}
+    before = {s: _committed(store, s) for s in ("ingest", "twin", "retarget", "solve",
+                                                 "render", "commit")}
     assert all(len(v) == 1 for v in before.values()), before  # the good episode landed
     (tmp / "hands.npz.aside").rename(bad / "hands.npz")  # the user fixes the folder
     page.goto(f"{ui}/runs/flow-run/{run_id}")
