@@ -151,6 +151,18 @@ class CPURollout:
         return _sensors_to_traj(self.scene, np.concatenate(states), np.concatenate(sens))
 
 
+def _jax_states(state0: np.ndarray, t, q, v, sd, nq: int, nv: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Full-physics states [B,T,nstate] (float64) from a JAX backend's per-step time,
+    qpos, qvel ([B,T,...]); other state entries (act, mocap, ...) keep state0's values."""
+    t, q, v, sd = (np.asarray(x, np.float64) for x in (t, q, v, sd))
+    state = np.repeat(state0[:, None, :], q.shape[1], axis=1)
+    state[..., 0] = state0[:, None, 0] + t
+    state[..., 1:1 + nq] = q
+    state[..., 1 + nq:1 + nq + nv] = v
+    return state, sd
+
+
 class MJXRollout:
     """MJX rollouts: ``jit(vmap(scan))``; ``variants`` differ only in body masses /
     inertias and geom margins / gaps (carried as batched model fields)."""
@@ -226,11 +238,7 @@ class MJXRollout:
         t, q, v, sd, th, ot = self._fn(jnp.asarray(state0[:, 1:1 + nq], jnp.float32),
                                        jnp.asarray(state0[:, 1 + nq:1 + nq + nv], jnp.float32),
                                        jnp.asarray(ctrl), jnp.asarray(var))
-        t, q, v, sd = (np.asarray(x, np.float64) for x in (t, q, v, sd))
-        state = np.repeat(state0[:, None, :], T, axis=1)
-        state[..., 0] = state0[:, None, 0] + t
-        state[..., 1:1 + nq] = q
-        state[..., 1 + nq:1 + nq + nv] = v
+        state, sd = _jax_states(state0, t, q, v, sd, nq, nv)
         self.steps_simulated += B * T
         return _sensors_to_traj(self.scene, state, sd, (np.asarray(th, bool),
                                                         np.asarray(ot, bool)))
@@ -308,11 +316,7 @@ class MJXWarpRollout:
         t, q, v, sd = self._fn(B)(jnp.asarray(state0[:, 1:1 + nq], jnp.float32),
                                   jnp.asarray(state0[:, 1 + nq:1 + nq + nv], jnp.float32),
                                   jnp.asarray(ctrl))
-        t, q, v, sd = (np.asarray(x, np.float64) for x in (t, q, v, sd))
-        state = np.repeat(state0[:, None, :], T, axis=1)
-        state[..., 0] = state0[:, None, 0] + t
-        state[..., 1:1 + nq] = q
-        state[..., 1 + nq:1 + nq + nv] = v
+        state, sd = _jax_states(state0, t, q, v, sd, nq, nv)
         self.steps_simulated += B * T
         return _sensors_to_traj(self.scene, state, sd)
 

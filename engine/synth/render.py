@@ -15,6 +15,19 @@ import numpy as np
 HIDDEN_GROUP = 5
 
 
+def segment_ids(scene: mujoco.MjvScene, rgb: np.ndarray) -> np.ndarray:
+    """Geom id per pixel (−1 = none) from a segmentation pass's id colours ``rgb``
+    [H,W,3] (top row first) of ``scene``."""
+    img = rgb.astype(np.int32)
+    segid = img[..., 0] + img[..., 1] * 256 + img[..., 2] * 65536
+    n = scene.ngeom
+    lut = np.full(n + 1, -1, np.int32)
+    for g in scene.geoms[:n]:
+        if g.segid != -1 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
+            lut[g.segid + 1] = g.objid
+    return lut[np.clip(segid, 0, n)]
+
+
 class FrameRenderer:
     """Renders (rgb uint8 [H,W,3], depth float32 [H,W] m) and geom-id maps [H,W] int32."""
 
@@ -77,15 +90,7 @@ class FrameRenderer:
         mujoco.mjr_readPixels(self._rgb, None, self._rect, self._ctx)
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = False
         self._scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = False
-        img = np.flipud(self._rgb).astype(np.int32)
-        segid = img[..., 0] + img[..., 1] * 256 + img[..., 2] * 65536
-        n = self._scene.ngeom
-        lut = np.full(n + 1, -1, np.int32)
-        for g in self._scene.geoms[:n]:
-            if g.segid != -1 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
-                lut[g.segid + 1] = g.objid
-        segid = np.clip(segid, 0, n)
-        return lut[segid]
+        return segment_ids(self._scene, np.flipud(self._rgb))
 
     def close(self) -> None:
         if self._ctx is not None:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-HIDDEN_GROUP = 5  # geoms moved to this visual group are not drawn
+from engine.synth.render import HIDDEN_GROUP, segment_ids  # geoms in HIDDEN_GROUP: not drawn
 
 
 class PinholeRenderer:
@@ -115,14 +115,7 @@ class PinholeRenderer:
         mujoco.mjr_readPixels(self._rgb, None, self._rect, self._ctx)
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = False
         self._scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = False
-        img = np.flipud(self._rgb).astype(np.int32)
-        seg = img[..., 0] + img[..., 1] * 256 + img[..., 2] * 65536
-        ng = self._scene.ngeom
-        lut = np.full(ng + 1, -1, np.int32)
-        for g in self._scene.geoms[:ng]:
-            if g.segid != -1 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
-                lut[g.segid + 1] = g.objid
-        return lut[np.clip(seg, 0, ng)]
+        return segment_ids(self._scene, np.flipud(self._rgb))
 
     def close(self) -> None:
         self.show()
