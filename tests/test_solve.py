@@ -128,6 +128,61 @@ def test_mjx_backend_matches_cpu() -> None:
     assert (a.other_contact == b.other_contact).mean() >= 0.9
 
 
+def _has_warp() -> bool:
+    import importlib.util
+    return importlib.util.find_spec("warp") is not None
+
+
+@pytest.mark.skipif(not _has_warp(), reason="warp-lang not installed (pip install .[gpu])")
+def test_warp_backend_matches_cpu() -> None:
+    """MJX's Warp implementation (GPU workers; Warp's CPU device where there is none) and
+    ``mujoco.rollout`` agree on the same press-onto-the-cube rollouts as the MJX test."""
+    from engine.config import SimConfig
+    from engine.sim import build_scene
+    from engine.sim.rollout import MJXWarpRollout
+    from tests.test_sim import FPS, TABLE_Z, cube_object, q_above
+
+    cube = cube_object()
+    cube.tracked = True
+    sc = build_scene([cube], TABLE_Z, q_above(height=0.10), FPS,
+                     SimConfig(substeps=4, robot_self_collision=False, collision="box",
+                               contacts="solver"))
+    q = sc.qpos0[:18].copy()
+    T = 12
+    u = np.repeat(q[None, None], 2, 0).repeat(T, 1)
+    u[:, :, 0] = 0.6 - 0.13
+    u[:, :, 2] = np.linspace(q[2], TABLE_Z + 0.05 + 0.0105 - 0.003, T)
+    u[1, :, 1] += 0.01
+    s0 = sc.initial_state()
+    a = CPURollout(sc, threads=1).rollout(s0, u)
+    b = MJXWarpRollout(sc).rollout(s0, u)
+    assert np.abs(a.qpos[..., :18] - b.qpos[..., :18]).max() < 2e-3
+    assert np.abs(a.obj_pos - b.obj_pos).max() < 2e-3
+    assert a.other_contact.any() and b.other_contact.any()
+    assert (a.other_contact == b.other_contact).mean() >= 0.9
+
+
+def test_auto_backend_picks_cpu_without_a_gpu(caplog) -> None:
+    """solve.backend=auto on a machine whose JAX sees no GPU: the CPU backend, and it
+    says so."""
+    import logging
+
+    from engine.config import SimConfig
+    from engine.sim import build_scene, make_backend
+    from engine.sim.rollout import gpu_available
+    from tests.test_sim import FPS, TABLE_Z, cube_object, q_above
+
+    if gpu_available():
+        pytest.skip("this machine has a GPU")
+    cube = cube_object()
+    cube.tracked = True
+    sc = build_scene([cube], TABLE_Z, q_above(height=0.10), FPS, SimConfig(substeps=4))
+    with caplog.at_level(logging.INFO, logger="egoengine.sim"):
+        be = make_backend(sc, "auto", threads=1)
+    assert be.name == "cpu" and "auto -> cpu" in caplog.text
+    be.close()
+
+
 def test_real_transfer_preset_scores_randomised_copies(case) -> None:
     """solve_real.yaml: every sample is rolled out on 8 randomised copies (all counted)."""
     from pathlib import Path
