@@ -133,38 +133,38 @@ def source_order(t: int, n: int, k: int, max_offset: int) -> list[int]:
     return out
 
 
-def coverage_order(t: int, mask: np.ndarray, k: int, max_offset: int,
-                   near: int = 4) -> list[int]:
-    """Source frames for the static background of frame t: the ``near`` nearest in time,
-    then frames (every ``len/32``-th within ``max_offset``) ranked by how little of t's
-    hole their own mask covers (where the hand was elsewhere), nearest first on ties."""
-    n = len(mask)
+def _ranked_sources(t: int, n: int, n_src: int, max_offset: int, samples: int,
+                    hidden: Callable[[int], float], near: int = 4) -> list[int]:
+    """The ``near`` nearest frames in time (:func:`source_order`), then frames sampled
+    every ``n // samples``-th within ``max_offset`` ranked by ``hidden(s)`` (the fraction
+    of what t needs that the hand hides in s, rounded to 0.01), nearest first on ties."""
     first = source_order(t, n, near, max_offset)
-    stride = max(1, n // 32)
+    stride = max(1, n // samples)
     cand = [s for s in range(max(0, t - max_offset), min(n, t + max_offset + 1), stride)
             if s != t and s not in first]
+    cand.sort(key=lambda s: (round(hidden(s), 2), abs(s - t)))
+    return (first + cand)[:n_src]
+
+
+def coverage_order(t: int, mask: np.ndarray, k: int, max_offset: int,
+                   near: int = 4) -> list[int]:
+    """Source frames for the static background of frame t: the nearest in time, then
+    frames whose own hand mask covers least of t's hole (the hand was elsewhere)."""
     hole = mask[t]
     area = max(int(hole.sum()), 1)
-    cand.sort(key=lambda s: (round(float((mask[s] & hole).sum()) / area, 2), abs(s - t)))
-    return (first + cand)[:k]
+    return _ranked_sources(t, len(mask), k, max_offset, 32,
+                           lambda s: float((mask[s] & hole).sum()) / area, near)
 
 
 def object_order(t: int, k: int, mask: np.ndarray, ids: np.ndarray, n_src: int,
                  max_offset: int, near: int = 4) -> list[int]:
-    """Source frames for object k at frame t: the ``near`` nearest in time, then frames
-    ranked by how little of the object the hand hides there (an object held for a while
-    is seen unoccluded only before the grasp or after the release)."""
-    n = len(mask)
-    first = source_order(t, n, near, max_offset)
-    stride = max(1, n // 48)
-    cand = [s for s in range(max(0, t - max_offset), min(n, t + max_offset + 1), stride)
-            if s != t and s not in first]
-    hidden = {}
-    for s in cand:
+    """Source frames for object k at frame t: the nearest in time, then frames where the
+    hand hides least of the object (an object held for a while is seen unoccluded only
+    before the grasp or after the release)."""
+    def hidden(s: int) -> float:
         on = ids[s] == k
-        hidden[s] = round(float((on & mask[s]).sum()) / max(int(on.sum()), 1), 2)
-    cand.sort(key=lambda s: (hidden[s], abs(s - t)))
-    return (first + cand)[:n_src]
+        return float((on & mask[s]).sum()) / max(int(on.sum()), 1)
+    return _ranked_sources(t, len(mask), n_src, max_offset, 48, hidden, near)
 
 
 def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
