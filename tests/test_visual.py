@@ -118,7 +118,7 @@ def test_render_writes_outputs_and_meets_the_truth(case, rendered) -> None:
     """The end-to-end visual branch at 160 x 120: outputs, masks, and the metrics against
     the synthetic truth (the issue's targets: human pixels left ≤ 1 %, visible-mask IoU ≥
     0.95; our video closer to the real-robot frames than the human video)."""
-    for f in ("observation.mp4", "removed.mp4", "side_by_side.mp4", "masks.npz",
+    for f in ("observation.mp4", "removed.mp4", "side_by_side.mp4", "masks.npz", "states.npz",
               "render.json", "metrics.json", "real_robot.mp4"):
         assert (rendered / f).stat().st_size > 0, f
     masks = read_masks(rendered / "masks.npz")

@@ -4,8 +4,8 @@ COMMIT (the episode into the dataset store, engine.store).
 RENDER reads the episode, the twin, the retarget (the scene) and the solver's trajectory;
 its key therefore changes with a solver config change (solve and render run again, twin and
 retarget stay cached). COMMIT writes one store episode — the robot observation frames,
-proprioception, actions, object poses, the visible-robot mask, metrics and provenance (the
-keys of every stage it came from) — and records the attempt in its artifact; a re-run with
+proprioception, actions, object poses (from render's ``states.npz``: the states it drew),
+the visible-robot mask, metrics and provenance (the keys of every stage it came from) — and records the attempt in its artifact; a re-run with
 the same inputs is Cached and writes nothing.
 """
 
@@ -38,31 +38,25 @@ def _commit(ctx: StageContext) -> dict[str, Any]:
     import subprocess
 
     from engine.episode.video import VideoReader
-    from engine.sim import load_problem
     from engine.store.store import DatasetStore
-    from engine.visual.robot import frame_states, object_poses
+    from engine.visual.robot import finite_steps
     from engine.visual.run import read_masks
 
     ep = read_episode(ctx.input_dir("episode"), validate=False)
     solve_dir, render_dir = ctx.input_dir("solve"), ctx.input_dir("render")
     with np.load(solve_dir / "solve.npz") as z:
-        qpos, ctrl, T_sim_world = z["qpos"], z["ctrl"], z["T_sim_world"]
-    pb = load_problem(ctx.input_dir("episode"), ctx.input_dir("twin"),
-                      ctx.input_dir("retarget"))
+        ctrl = z["ctrl"]
+    with np.load(render_dir / "states.npz") as z:  # per video frame, as rendered
+        states, T_world_obj = z["qpos"], z["T_world_obj"]
+        names = [str(n) for n in z["object_names"]]
     N = ep.num_frames
-    states = frame_states(qpos, pb.scene.qpos0, N, where=str(solve_dir / "solve.npz"))
     proprio = states[:, :18]  # wrist x, y, z (m), roll, pitch, yaw (rad), 12 fingers (rad)
     # the command that leads from frame t to t + 1; past an early termination (NaN rows)
     # or the end of the trajectory the last command is held, as the states are
     action = np.empty((N, ctrl.shape[1]))
-    finite = np.isfinite(ctrl).all(axis=1)
-    n = min(int(np.argmin(finite)) if not finite.all() else len(ctrl), N)
+    n = min(finite_steps(ctrl), N)
     action[:n] = ctrl[:n]
-    action[n:] = ctrl[n - 1] if n else pb.scene.qpos0[:ctrl.shape[1]]
-    T_world_sim = np.linalg.inv(T_sim_world)
-    poses = object_poses(pb.scene, states)
-    names = sorted(poses)
-    T_world_obj = np.stack([T_world_sim[None] @ poses[k] for k in names], axis=1)
+    action[n:] = ctrl[n - 1] if n else states[0, :ctrl.shape[1]]
     with VideoReader(render_dir / "observation.mp4") as vr:
         rgb = np.stack([vr.read(i) for i in range(len(vr))])
     if len(rgb) != N:
@@ -99,8 +93,8 @@ def _errors() -> tuple[type[BaseException], ...]:
     return (EpisodeError, SceneError, RenderError, TruthError)
 
 
-RENDER = Stage(name="render", version="1", run=_render, config_section=("sim", "visual"),
+RENDER = Stage(name="render", version="2", run=_render, config_section=("sim", "visual"),
                inputs=("episode", "twin", "retarget", "solve"), permanent_errors=_errors())
-COMMIT = Stage(name="commit", version="1", run=_commit, config_section=None,
+COMMIT = Stage(name="commit", version="2", run=_commit, config_section=None,
                inputs=("episode", "ingest", "twin", "retarget", "solve", "render"),
                permanent_errors=(EpisodeError, ValueError))

@@ -33,6 +33,13 @@ def robot_geoms(model: mujoco.MjModel, side: str) -> np.ndarray:
     return np.flatnonzero(model.body_rootid[model.geom_bodyid] == root)
 
 
+def finite_steps(rows: np.ndarray) -> int:
+    """How many leading rows of [T, D] ``rows`` are all finite (a solve that terminated
+    early writes NaN rows after its last step)."""
+    finite = np.isfinite(rows).all(axis=1)
+    return len(rows) if finite.all() else int(np.argmin(finite))
+
+
 def frame_states(qpos: np.ndarray, qpos0: np.ndarray, n_frames: int,
                  where: str = "trajectory") -> np.ndarray:
     """[n_frames, nq] simulator states per video frame: frame 0 is the initial state,
@@ -40,8 +47,7 @@ def frame_states(qpos: np.ndarray, qpos0: np.ndarray, n_frames: int,
     trajectory (or past its last finite state, an early termination) hold the last state,
     with a warning."""
     q = np.asarray(qpos, float)
-    finite = np.isfinite(q).all(axis=1)
-    n_ok = int(np.argmin(finite)) if not finite.all() else len(q)
+    n_ok = finite_steps(q)
     out = np.empty((n_frames, len(qpos0)))
     out[0] = qpos0
     take = min(n_ok, n_frames - 1)

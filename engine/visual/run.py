@@ -5,6 +5,8 @@ Outputs in ``out_dir`` (docs/formats.md):
 
 * ``observation.mp4`` — the robot observation video õ_t = M ⊙ R + (1 − M) ⊙ Ī;
 * ``removed.mp4`` — the human-removed video Ī_t;
+* ``states.npz`` — the simulator state per video frame (``qpos`` [N,nq]) and every scene
+  object's pose ``T_world_obj`` [N,K,4,4] (``object_names`` [K], sorted);
 * ``masks.npz`` — ``removal`` (dilated arm/hand mask) and ``robot`` (visible-robot mask),
   bit-packed [N,H,ceil(W/8)] with their ``*_shape``;
 * ``side_by_side.mp4`` — human | removed | robot, labelled (``visual.preview``);
@@ -36,7 +38,7 @@ from .removal import RemovalInput, dilate, remove_human
 from .robot import blend, frame_states, object_poses, render_robot, robot_in_view
 
 Progress = Callable[[int, int, str], None]
-VERSION = "1"
+VERSION = "2"
 
 
 class RenderError(ValueError):
@@ -124,6 +126,10 @@ def run_render(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: str 
     for w in warns:
         warnings.warn(w, stacklevel=2)
     T_sim_cam = T_sim_world[None] @ ep.camera_poses
+    T_world_sim = np.linalg.inv(T_sim_world)
+    poses = object_poses(scene, states)
+    names = sorted(poses)
+    T_world_obj = np.stack([T_world_sim[None] @ poses[k] for k in names], axis=1)
     in_view = robot_in_view(scene, states, cam.K, T_sim_cam, W, H)
     if not in_view.any():
         raise RenderError(f"{ep.root / 'camera_poses.npy'}: the robot is out of view in all "
@@ -152,6 +158,8 @@ def run_render(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: str 
     out.mkdir(parents=True, exist_ok=True)
     _write_video(out / "observation.mp4", obs, ep.fps)
     _write_video(out / "removed.mp4", removed, ep.fps)
+    np.savez_compressed(out / "states.npz", qpos=states, object_names=np.array(names),
+                        T_world_obj=T_world_obj)
     np.savez_compressed(out / "masks.npz", removal=np.packbits(removal, axis=-1),
                         removal_shape=np.array(removal.shape, np.int64),
                         robot=np.packbits(M, axis=-1), robot_shape=np.array(M.shape, np.int64))
@@ -169,14 +177,14 @@ def run_render(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: str 
         truth = vc.measure and ep.has_gt and \
             (ep.meta.extra or {}).get("generator") == "engine.synth"
     if truth:
-        summary["metrics"] = measure(ep, scene, states, T_sim_world, T_sim_cam, rgb, removal,
-                                     removed, obs, M, R, cfg, fps, out, progress)
+        summary["metrics"] = measure(ep, scene, states, names, T_world_obj, T_sim_cam, rgb,
+                                     removal, removed, obs, M, R, cfg, fps, out, progress)
     (out / "render.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
 
-def measure(ep, scene, states, T_sim_world, T_sim_cam, rgb, removal, removed, obs, M, R,
-            cfg: EngineConfig, fps: float, out: Path, progress: Progress | None) -> dict:
+def measure(ep, scene, states, names, T_world_obj, T_sim_cam, rgb, removal, removed, obs, M,
+            R, cfg: EngineConfig, fps: float, out: Path, progress: Progress | None) -> dict:
     """Metrics against the synthetic truth; writes ``metrics.json`` and a truth preview."""
     from engine.synth.truth import background_frames, rebuild, robot_in_world
 
@@ -189,11 +197,9 @@ def measure(ep, scene, states, T_sim_world, T_sim_cam, rgb, removal, removed, ob
     tr = rebuild(ep)
     bg = background_frames(tr, progress)
     gt_human = np.stack([ep.gt_human_mask(i) for i in range(N)]).astype(bool)
-    T_world_sim = np.linalg.inv(T_sim_world)
-    poses = object_poses(scene, states)
-    T_world_obj = [{n: T_world_sim @ p[t] for n, p in poses.items()} for t in range(N)]
+    per_frame = [dict(zip(names, T_world_obj[t])) for t in range(N)]
     rr, rz = render_robot_alone(scene, states, cam.K, T_sim_cam, W, H)
-    real, vis = robot_in_world(tr, rr, rz, T_world_obj, cam.K, ep.camera_poses, progress)
+    real, vis = robot_in_world(tr, rr, rz, per_frame, cam.K, ep.camera_poses, progress)
     colour = R[M].mean(0) if M.any() else np.array([128, 128, 140.0])
     ego = egomimic_style(rgb, removal, colour)
     enc = get_encoder(vc.fd_encoder, vc.fd_weights, vc.fd_image_px)
