@@ -32,7 +32,7 @@ class FrameRenderer:
     """Renders (rgb uint8 [H,W,3], depth float32 [H,W] m) and geom-id maps [H,W] int32."""
 
     def __init__(self, model: mujoco.MjModel, width: int, height: int,
-                 shadows: bool = False):
+                 shadows: bool = False, maxgeom: int = 2000):
         self.model = model
         self.width, self.height = width, height
         self._gl = mujoco.GLContext(width, height)
@@ -40,7 +40,7 @@ class FrameRenderer:
         self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
         self._ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
-        self._scene = mujoco.MjvScene(model, maxgeom=2000)
+        self._scene = mujoco.MjvScene(model, maxgeom=maxgeom)
         self._opt = mujoco.MjvOption()
         self._opt.geomgroup[HIDDEN_GROUP] = 0  # geoms moved there are not drawn (truth renders)
         self._cam = mujoco.MjvCamera()
@@ -54,7 +54,9 @@ class FrameRenderer:
         self._near = np.float32(model.vis.map.znear * extent)
         self._far = np.float32(model.vis.map.zfar * extent)
 
-    def _update(self, data: mujoco.MjData, camera: str) -> None:
+    def _update(self, data: mujoco.MjData, camera) -> None:
+        """Set up the scene for the view ``camera`` (here a model camera's name;
+        engine.visual.pinhole.PinholeRenderer overrides it with a pose through K)."""
         self._cam.fixedcamid = self.model.camera(camera).id
         mujoco.mjv_updateScene(self.model, data, self._opt, None, self._cam,
                                mujoco.mjtCatBit.mjCAT_ALL.value, self._scene)

@@ -17,42 +17,31 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from engine.synth.render import HIDDEN_GROUP, segment_ids  # geoms in HIDDEN_GROUP: not drawn
+from engine.synth.render import HIDDEN_GROUP, FrameRenderer  # HIDDEN_GROUP: not drawn
 
 
-class PinholeRenderer:
+class PinholeRenderer(FrameRenderer):
     """RGB (uint8 [H,W,3]), z-depth (float32 [H,W] m, 0 = nothing) and geom-id maps
-    (int32 [H,W], −1 = nothing) of ``model`` seen by a pinhole camera. ``hide(geoms)``
-    takes geoms out of the next renders (the differential pass), ``show()`` restores."""
+    (int32 [H,W], −1 = nothing) of ``model`` seen by a pinhole camera: the passes of
+    :class:`FrameRenderer` with the view given as ``T_model_cam`` (OpenCV axes) instead of
+    a model camera's name. ``hide(geoms)`` takes geoms out of the next renders (the
+    differential pass), ``show()`` restores."""
 
     def __init__(self, model: mujoco.MjModel, K: np.ndarray, width: int, height: int,
                  near_m: float = 0.01, far_m: float = 20.0, skybox: bool = True) -> None:
-        self.model = model
         self.K = np.asarray(K, float)
-        self.width, self.height = int(width), int(height)
-        if model.vis.global_.offwidth < self.width or model.vis.global_.offheight < self.height:
-            model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
-            model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
-        self.near, self.far = float(near_m), float(far_m)
+        width, height = int(width), int(height)
+        if model.vis.global_.offwidth < width or model.vis.global_.offheight < height:
+            model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+            model.vis.global_.offheight = max(model.vis.global_.offheight, height)
         # no multisampling: colour, depth and segmentation passes then cover exactly the
         # same pixels (the blend mask is hard anyway), and llvmpipe renders twice as fast
         model.vis.quality.offsamples = 0
-        self._gl = mujoco.GLContext(self.width, self.height)
-        self._gl.make_current()
-        self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
+        super().__init__(model, width, height, shadows=False, maxgeom=4000)
+        self.near, self.far = float(near_m), float(far_m)
         self._ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZERONEAR
-        self._scene = mujoco.MjvScene(model, maxgeom=4000)
-        self._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-        self._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = skybox  # off: depth 0 = nothing
-        self._opt = mujoco.MjvOption()
-        self._opt.geomgroup[HIDDEN_GROUP] = 0
-        self._cam = mujoco.MjvCamera()
         self._cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-        self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
-        self._rgb = np.empty((self.height, self.width, 3), np.uint8)
-        self._depth = np.empty((self.height, self.width), np.float32)
         self._group0 = model.geom_group.copy()
 
     def hide(self, geoms: np.ndarray) -> None:
@@ -84,50 +73,18 @@ class PinholeRenderer:
                 light.pos[:] = p
                 light.dir[:] = R[:, 2]
 
-    def render(self, data: mujoco.MjData, T_model_cam: np.ndarray, depth: bool = False
-               ) -> tuple[np.ndarray, np.ndarray | None]:
-        """One colour pass: (rgb, z-depth in metres or None)."""
-        self._gl.make_current()
-        self._update(data, T_model_cam)
-        self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = False
-        self._scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = False
-        mujoco.mjr_render(self._rect, self._scene, self._ctx)
-        mujoco.mjr_readPixels(self._rgb, self._depth if depth else None, self._rect, self._ctx)
-        rgb = np.flipud(self._rgb).copy()
-        if not depth:
-            return rgb, None
-        return rgb, np.flipud(self._metric(self._depth)).copy()
-
-    def _metric(self, buf: np.ndarray) -> np.ndarray:
+    def _to_metric(self, buf: np.ndarray) -> np.ndarray:
         """OpenGL depth buffer (0 at near, 1 at far) → z in metres, 0 where nothing was drawn."""
         f, n = self.far, self.near
         z = (f * n) / (f - buf.astype(np.float64) * (f - n))
         z[buf >= 1.0 - 1e-7] = 0.0
         return z.astype(np.float32)
 
-    def geom_ids(self, data: mujoco.MjData, T_model_cam: np.ndarray) -> np.ndarray:
-        """A segmentation pass: the geom id seen at each pixel (−1: none)."""
-        self._gl.make_current()
-        self._update(data, T_model_cam)
-        self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
-        self._scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
-        mujoco.mjr_render(self._rect, self._scene, self._ctx)
-        mujoco.mjr_readPixels(self._rgb, None, self._rect, self._ctx)
-        self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = False
-        self._scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = False
-        return segment_ids(self._scene, np.flipud(self._rgb))
+    def render(self, data: mujoco.MjData, T_model_cam: np.ndarray, depth: bool = False
+               ) -> tuple[np.ndarray, np.ndarray | None]:
+        """One colour pass: (rgb, z-depth in metres or None)."""
+        return self.rgb_depth(data, T_model_cam, depth)
 
     def close(self) -> None:
         self.show()
-        if self._ctx is not None:
-            self._ctx.free()
-            self._ctx = None
-        if self._gl is not None:
-            self._gl.free()
-            self._gl = None
-
-    def __enter__(self) -> "PinholeRenderer":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+        super().close()
