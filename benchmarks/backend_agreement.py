@@ -52,12 +52,14 @@ def main(argv=None) -> int:
 
     from benchmarks.rollout_throughput import _controls
     from engine.config import load_config
-    from engine.sim import CPURollout, load_problem
+    from engine.sim import CPURollout
+
+    from benchmarks.suite import load_case
     from engine.sim.rollout import make_backend
 
     cfg = load_config(a.config, a.overrides)
     c = Path(a.case)
-    pb = load_problem(c / "episode", c / "twin", c / "retarget", cfg)
+    pb = load_case(c, cfg)
     s0 = pb.scene.initial_state()
     if a.start > 0:  # the state after replaying the reference's first ``start`` steps
         s0 = CPURollout(pb.scene).rollout(s0, pb.reference.ctrl[None, 1:a.start + 1]).state[0, -1]

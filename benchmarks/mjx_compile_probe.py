@@ -36,11 +36,13 @@ def main(argv=None) -> int:
     from mujoco import mjx
 
     from engine.config import load_config
-    from engine.sim import MJXRollout, load_problem
+    from engine.sim import MJXRollout
+
+    from benchmarks.suite import load_case
 
     cfg = load_config(a.config, a.overrides)
     c = Path(a.case)
-    pb = load_problem(c / "episode", c / "twin", c / "retarget", cfg)
+    pb = load_case(c, cfg)
     m = pb.scene.model_no_contact_sensors or pb.scene.model
     S, B = pb.scene.substeps, a.batch
     recs: list[dict] = []

@@ -112,12 +112,14 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
 
     from engine.config import load_config
-    from engine.sim import CPURollout, load_problem
+    from engine.sim import CPURollout
+
+    from benchmarks.suite import load_case
     from engine.sim.rollout import make_backend
 
     cfg = load_config(a.config, a.overrides)
     c = Path(a.case)
-    pb = load_problem(c / "episode", c / "twin", c / "retarget", cfg)
+    pb = load_case(c, cfg)
     s0 = pb.scene.initial_state()
     S = pb.scene.substeps
     records = []

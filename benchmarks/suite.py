@@ -47,6 +47,13 @@ def prepare_case(root: Path, task: str, seed: int, width: int = 320, height: int
     return case
 
 
+def load_case(case: str | Path, cfg=None):
+    """The solver problem (engine.sim.Problem) of a suite case folder."""
+    from engine.sim import load_problem
+    c = Path(case)
+    return load_problem(c / "episode", c / "twin", c / "retarget", cfg)
+
+
 def slim_copy(case: Path, dest: Path) -> None:
     """Copy what the solver needs (no depth, no ground-truth images) to ``dest``."""
     dest.mkdir(parents=True, exist_ok=True)
