@@ -101,9 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", metavar="DIR",
                    help="chunk checkpoints of MPC / RL / adaptive (default: OUT/.chunks; a "
                    "killed solve started again resumes after its last committed chunk)")
-    p.add_argument("--twin", metavar="DIR", help="twin artifacts (default: EPISODE/../<id>_twin)")
-    p.add_argument("--retarget", metavar="DIR",
-                   help="retarget artifacts (default: EPISODE/../<id>_retarget)")
+    _add_upstream_args(p)
     p.add_argument("--out", metavar="DIR", help="output folder (default: EPISODE/../<id>_solve)")
     _add_config_args(p)
     p.set_defaults(func=cmd_solve)
@@ -111,16 +109,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("render", help="the robot observation video: remove the human, "
                        "render the robot at the executed trajectory, blend",
                        description="The visual branch (docs/visual.md). Writes "
-                       "observation.mp4, removed.mp4, masks.npz, side_by_side.mp4 and "
+                       "observation.mp4, removed.mp4, states.npz, masks.npz, side_by_side.mp4 and "
                        "render.json; for a synthetic episode also metrics.json (PSNR / SSIM "
                        "of the removed region, human pixels left, visible-mask IoU, fps, "
                        "Fréchet distances) and real_robot.mp4.")
     p.add_argument("episode", metavar="EPISODE", help="episode folder")
     p.add_argument("--trajectory", metavar="FILE",
                    help="the solver's solve.npz (default: EPISODE/../<id>_solve/solve.npz)")
-    p.add_argument("--twin", metavar="DIR", help="twin artifacts (default: EPISODE/../<id>_twin)")
-    p.add_argument("--retarget", metavar="DIR",
-                   help="retarget artifacts (default: EPISODE/../<id>_retarget)")
+    _add_upstream_args(p)
     p.add_argument("--no-truth", action="store_true",
                    help="skip the ground-truth metrics of a synthetic episode")
     p.add_argument("--out", metavar="DIR", help="output folder (default: EPISODE/../<id>_render)")
@@ -373,15 +369,28 @@ def cmd_retarget(args: argparse.Namespace) -> int:
                           (EpisodeError, RetargetError))
 
 
+def _add_upstream_args(p: argparse.ArgumentParser) -> None:
+    """``--twin`` / ``--retarget`` of the commands that read those stages' artifacts."""
+    p.add_argument("--twin", metavar="DIR", help="twin artifacts (default: EPISODE/../<id>_twin)")
+    p.add_argument("--retarget", metavar="DIR",
+                   help="retarget artifacts (default: EPISODE/../<id>_retarget)")
+
+
+def _upstream_dirs(args: argparse.Namespace) -> tuple[Path, Path, Path]:
+    """(episode, twin, retarget) folders: the options, else beside the episode."""
+    ep = Path(args.episode).absolute()
+    twin = Path(args.twin) if args.twin else ep.parent / f"{ep.name}_twin"
+    ret = Path(args.retarget) if args.retarget else ep.parent / f"{ep.name}_retarget"
+    return ep, twin, ret
+
+
 def cmd_solve(args: argparse.Namespace) -> int:
     """``egoengine solve EPISODE``: solve.npz + solve.json + preview.mp4 (engine.solve)."""
     from engine.episode import EpisodeError
     from engine.sim import SceneError
     from engine.solve.cli_entry import run_solve
 
-    ep = Path(args.episode).absolute()
-    twin = Path(args.twin) if args.twin else ep.parent / f"{ep.name}_twin"
-    ret = Path(args.retarget) if args.retarget else ep.parent / f"{ep.name}_retarget"
+    ep, twin, ret = _upstream_dirs(args)
     progress = Progress()
 
     def run(cfg, out):
@@ -403,9 +412,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     from engine.synth.truth import TruthError
     from engine.visual.run import RenderError, run_render
 
-    ep = Path(args.episode).absolute()
-    twin = Path(args.twin) if args.twin else ep.parent / f"{ep.name}_twin"
-    ret = Path(args.retarget) if args.retarget else ep.parent / f"{ep.name}_retarget"
+    ep, twin, ret = _upstream_dirs(args)
     traj = (Path(args.trajectory) if args.trajectory
             else ep.parent / f"{ep.name}_solve" / "solve.npz")
     progress = Progress()
