@@ -22,7 +22,7 @@ import os
 import platform
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -45,16 +45,16 @@ def _solve_case(case: str, modes: list[str], overrides: list[str], threads: int,
     variants = make_variants(pb.scene, dr.rollouts, dr.mass_scale, dr.pair_margin_m,
                              seed=cfg.solve.mpc.seed)
     out = []
+    be = make_backend(pb.scene, cfg.solve.backend, threads, variants)  # one compile per case
     for mode in modes:
-        be = make_backend(pb.scene, cfg.solve.backend, threads, variants)
         t0 = time.perf_counter()
         res = solve(pb, be, cfg.solve, mode=mode)
         m = res.metrics.as_dict()
         m.update(case=c.name, task=pb.task, mode=mode, wall_s=time.perf_counter() - t0,
                  chunks=len(res.chunks), chunk_log=_chunk_log(res))
         out.append(m)
-        if hasattr(be, "close"):
-            be.close()
+    if hasattr(be, "close"):
+        be.close()
     return out
 
 
@@ -114,7 +114,7 @@ def main(argv=None) -> int:
     rows: list[dict] = []
     with ProcessPoolExecutor(a.jobs) as ex:
         futs = {ex.submit(_solve_case, c, modes, a.overrides, threads, a.config): c for c in cases}
-        for f in futs:
+        for f in as_completed(futs):  # rows land as episodes finish (a timeout keeps them)
             for r in f.result():
                 rows.append(r)
                 if a.jsonl:

@@ -101,6 +101,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cpu-batches", default="1,16,64,256,1024,4096")
     ap.add_argument("--mjx-batches", default="256,1024,4096",
                     help="batch sizes of the GPU backends (mjx, warp)")
+    ap.add_argument("--mjx-jax-batches", help="batches of the mjx (JAX) backend only "
+                    "(default: --mjx-batches); it is far slower than warp on a GPU")
     ap.add_argument("--steps", type=int, default=20, help="control steps per rollout")
     ap.add_argument("--case", default="benchmarks/.suite/mustard_0")
     ap.add_argument("--threads", type=int, default=0)
@@ -126,8 +128,8 @@ def main(argv=None) -> int:
     gpu = _gpu_name()
     t_start = time.perf_counter()
     for backend in a.backends.split(","):
-        batches = [int(b) for b in (a.cpu_batches if backend == "cpu" else a.mjx_batches)
-                   .split(",")]
+        spec = {"cpu": a.cpu_batches, "mjx": a.mjx_jax_batches or a.mjx_batches}
+        batches = [int(b) for b in spec.get(backend, a.mjx_batches).split(",")]
         if backend == "cpu":
             be = CPURollout(pb.scene, a.threads)
             device = f"cpu {be.threads} threads ({platform.processor() or platform.machine()})"
