@@ -163,3 +163,5 @@ visual:                         # the visual branch (engine/visual, docs/visual.
   fd_image_px: 112              # encoder input size (px)
   preview: true                 # write side_by_side.mp4 (human | removed | robot)
   measure: true                 # synthetic episodes: metrics.json against the world's truth
+store:                          # the dataset store the commit stage writes (engine/store)
+  url: null                     # folder or fsspec URL (s3://bucket/prefix); null = the convert flow's work folder

@@ -155,16 +155,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "convert", help="convert episode folders into robot demonstrations (Prefect flow)",
-        usage="egoengine convert PATH [PATH ...] --store STORE [--config FILE] "
+        usage="egoengine convert PATH [PATH ...] --store STORE [--work DIR] [--config FILE] "
               "[--retries N] [--json] [key=value ...]",
         description="Run the convert flow on episode folders. Every stage is cached in "
-        "STORE: a re-run recomputes nothing that finished; a bad folder fails alone. "
+        "the work folder (STORE itself by default): a re-run recomputes nothing that "
+        "finished; a bad folder fails alone. "
         "Runs in Prefect's ephemeral mode unless PREFECT_API_URL names a server.")
     p.add_argument("items", nargs="+", metavar="PATH",
                    help="episode folders (items of the form key=value are config overrides)")
     p.add_argument("--store", required=True, metavar="STORE",
-                   help="dataset store folder (created when missing or empty); stage "
-                   "artifacts and Prefect's result records are kept inside it")
+                   help="dataset store: a folder (created when missing or empty) or an "
+                   "fsspec URL such as s3://bucket/prefix (pip install '.[s3]')")
+    p.add_argument("--work", metavar="DIR",
+                   help="folder for the stage artifacts and Prefect's result records "
+                   "(default: inside STORE; required when STORE is a URL)")
     p.add_argument("--config", metavar="FILE", help="YAML preset (default: built-in defaults)")
     p.add_argument("--retries", type=int, default=1, metavar="N",
                    help="retries per stage after a transient error (default 1)")
@@ -538,10 +542,17 @@ def cmd_convert(args: argparse.Namespace) -> int:
         if not Path(path).is_dir():
             what = "does not exist" if not Path(path).exists() else "is not a folder"
             raise UsageError(f"episode folder {path} {what}")
-    store = Path(args.store)
-    check_output_folder(store, "--store")
-    from engine.store.store import DatasetStore, StoreError
+    from engine.store.store import DatasetStore, StoreError, is_url
 
+    store = args.store if is_url(args.store) else str(Path(args.store))
+    if is_url(store):
+        if not args.work:
+            raise UsageError(f"--store {store} is a URL: give --work DIR, a local or shared "
+                             "folder for the stage artifacts")
+    else:
+        check_output_folder(Path(store), "--store")
+    if args.work:
+        check_output_folder(Path(args.work), "--work")
     try:
         DatasetStore(store, create=True)
     except StoreError as e:
@@ -557,7 +568,7 @@ def cmd_convert(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_FAILED
 
-    params = ConvertParams(videos=paths, store=str(store), config=args.config,
+    params = ConvertParams(videos=paths, store=store, work=args.work, config=args.config,
                            overrides=overrides, retries=args.retries)
     if args.dask < 0:
         raise UsageError(f"--dask must be >= 0, got {args.dask}")

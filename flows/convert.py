@@ -24,11 +24,11 @@ from prefect.artifacts import (create_progress_artifact, create_table_artifact,
                                update_progress_artifact)
 from prefect.futures import PrefectFuture, as_completed
 from prefect.states import Failed, State
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, model_validator
 
-from engine.config import EngineConfig, load_config
+from engine.config import EngineConfig, StoreConfig, load_config
 from engine.pipeline import Manifest
-from engine.store.store import DatasetStore
+from engine.store.store import DatasetStore, is_url
 from tasks.commit import commit
 from tasks.ingest import ingest
 from tasks.render import render
@@ -56,24 +56,36 @@ class ConvertParams(BaseModel):
     """Parameters of :func:`convert` (the Prefect UI shows them as a form)."""
 
     videos: list[str] = Field(min_length=1, description="episode folders to convert")
-    store: str = Field(description="dataset store folder (artifacts are kept beside it)")
+    store: str = Field(description="dataset store: a folder, or an fsspec URL such as "
+                                   "s3://bucket/prefix")
+    work: str | None = Field(default=None, description="folder for the stage artifacts and "
+                             "Prefect's result records (default: the store folder; required "
+                             "when the store is a URL)")
     config: str | None = Field(default=None, description="YAML preset (default: built-in)")
     overrides: list[str] = Field(default_factory=list,
                                  description="dotted key=value overrides, e.g. synth.fps=15")
     retries: int = Field(default=1, ge=0, description="retries per stage (transient errors)")
     retry_delay_s: float = Field(default=10.0, ge=0, description="seconds between retries")
 
+    @model_validator(mode="after")
+    def _work_for_a_url(self) -> "ConvertParams":
+        if is_url(self.store) and not self.work:
+            raise ValueError(f"store {self.store} is a URL: give work, a local or shared "
+                             "folder for the stage artifacts")
+        return self
+
 
 def submit_chain(chain: list[Task[..., Manifest]], episode: str, cfg: EngineConfig,
-                 store: str) -> dict[str, PrefectFuture[Manifest]]:
-    """Submit every stage of one video; each waits for the upstream outputs it reads."""
+                 work: str) -> dict[str, PrefectFuture[Manifest]]:
+    """Submit every stage of one video (artifacts under ``work``); each waits for the
+    upstream outputs it reads."""
     outputs: dict[str, Any] = {"episode": episode}
     futures: dict[str, PrefectFuture[Manifest]] = {}
     for stage_task in chain:
         stage = stage_of(stage_task)
         inputs = {name: outputs[name] for name in stage.inputs}
         futures[stage.name] = outputs[stage.name] = stage_task.submit(
-            inputs, cfg, store, label=Path(episode).name)
+            inputs, cfg, work, label=Path(episode).name)
     return futures
 
 
@@ -82,12 +94,16 @@ def convert(params: ConvertParams) -> list[dict[str, Any]] | State[Any]:
     """Run the stage chain on every video (fanned out); returns one row per episode."""
     logger = get_run_logger()
     cfg = load_config(params.config, params.overrides)
-    store = str(Path(params.store).resolve())
+    store = params.store.rstrip("/") if is_url(params.store) else str(
+        Path(params.store).resolve())
+    work = str(Path(params.work).resolve()) if params.work else store
+    if work != store:  # the commit stage writes the store, the rest stays in work
+        cfg = cfg.model_copy(update={"store": StoreConfig(url=store)})
     DatasetStore(store, create=True)  # an existing dataset store or a new, empty one
-    chain = [for_store(t, store, retries=params.retries, retry_delay_s=params.retry_delay_s)
+    chain = [for_store(t, work, retries=params.retries, retry_delay_s=params.retry_delay_s)
              for t in CHAIN]
     videos = [str(Path(v).resolve()) for v in params.videos]
-    runs = [submit_chain(chain, video, cfg, store) for video in videos]
+    runs = [submit_chain(chain, video, cfg, work) for video in videos]
 
     n = len(videos)
     progress = create_progress_artifact(0.0, key="convert-progress",

@@ -11,6 +11,7 @@ import logging
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator
 
 import pytest
 
@@ -31,3 +32,25 @@ def pytest_unconfigure(config: pytest.Config) -> None:
     # Prefect stops its temporary server at interpreter exit and logs that through a
     # console handler bound to pytest's (by then closed) capture stream: stay quiet.
     logging.raiseExceptions = False
+
+
+@pytest.fixture(scope="session")
+def s3_bucket() -> Iterator[str]:
+    """A bucket on a local S3-compatible server (moto's, in this process, on a free port)
+    for the object-storage store tests: ``s3://<bucket>``. The endpoint and throw-away
+    credentials go into the environment, where s3fs (and the processes and commands the
+    tests start) read them."""
+    pytest.importorskip("s3fs")
+    server_mod = pytest.importorskip("moto.server")
+    logging.getLogger("werkzeug").setLevel(logging.ERROR)  # one line per request otherwise
+    server = server_mod.ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    server.start()
+    host, port = server.get_host_and_port()
+    os.environ.update(AWS_ACCESS_KEY_ID="testing", AWS_SECRET_ACCESS_KEY="testing",
+                      AWS_DEFAULT_REGION="us-east-1", AWS_ENDPOINT_URL=f"http://{host}:{port}")
+    import fsspec
+
+    fsspec.filesystem("s3", use_listings_cache=False, skip_instance_cache=True).mkdir(
+        "egoengine-test")
+    yield "s3://egoengine-test"
+    server.stop()

@@ -167,6 +167,36 @@ def test_artifact_is_committed_manifest_last(sources: dict[str, Path],
     assert ArtifactStore(store).lookup("ingest", key) is not None
 
 
+def test_store_on_object_storage(sources: dict[str, Path], tmp_path: Path,
+                                 s3_bucket: str) -> None:
+    """``store`` an s3:// URL (a local S3-compatible server), the stage artifacts in a
+    local ``work`` folder. The store URL is part of commit's key only: a second store fed
+    from the same work folder runs commit alone."""
+    from engine.store.store import DatasetStore
+
+    ep, work = copy(sources["mustard"], tmp_path / "ep"), tmp_path / "work"
+    with pytest.raises(ValueError, match="is a URL: give work"):
+        ConvertParams(videos=[str(ep)], store=f"{s3_bucket}/flow")
+
+    def go(url: str) -> dict[str, Any]:
+        params = ConvertParams(videos=[str(ep)], store=url, work=str(work),
+                               overrides=list(FAST), retries=0)
+        rows = convert(params, return_state=True).result(raise_on_failure=False)
+        assert isinstance(rows, list), rows
+        return rows[0]
+
+    first = go(f"{s3_bucket}/flow-a")
+    assert first["stages"] == all_("Completed"), first["error"]
+    [info] = DatasetStore(f"{s3_bucket}/flow-a").episodes()
+    assert info.id == "mustard_seed0" and info.frames == 172
+    assert DatasetStore(f"{s3_bucket}/flow-a").open_episode(info.id).rgb.shape[0] == 172
+    assert not (work / "store.json").exists()  # the store is not in the work folder
+    assert ArtifactStore(work).lookup("render", first["keys"]["render"]) is not None
+    second = go(f"{s3_bucket}/flow-b")
+    assert second["stages"] == {**all_("Cached"), "commit": "Completed"}
+    assert [e.id for e in DatasetStore(f"{s3_bucket}/flow-b").episodes()] == [info.id]
+
+
 def test_cli_convert(sources: dict[str, Path], tmp_path: Path,
                      capsys: pytest.CaptureFixture[str]) -> None:
     good = copy(sources["mustard"], tmp_path / "good")

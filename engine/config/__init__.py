@@ -3,8 +3,8 @@
 from .loader import ConfigError, config_hash, dump_config, load_config, parse_value
 from .models import (DomainRandConfig, EngineConfig, MPCConfig, ObjectiveConfig, RLConfig,
                      RetargetConfig, SimConfig, SolveConfig, SynthConfig, TwinConfig,
-                     VisualConfig)
+                     StoreConfig, VisualConfig)
 
 __all__ = ["ConfigError", "DomainRandConfig", "EngineConfig", "MPCConfig", "ObjectiveConfig", "RLConfig",
-           "RetargetConfig", "SimConfig", "SolveConfig", "SynthConfig", "TwinConfig", "VisualConfig",
+           "RetargetConfig", "SimConfig", "SolveConfig", "StoreConfig", "SynthConfig", "TwinConfig", "VisualConfig",
            "config_hash", "dump_config", "load_config", "parse_value"]

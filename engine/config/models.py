@@ -317,6 +317,16 @@ class VisualConfig(BaseModel):
     measure: StrictBool = True  # synthetic episodes: metrics against the world's truth
 
 
+class StoreConfig(BaseModel):
+    """The dataset store the commit stage writes (engine/store)."""
+
+    model_config = SECTION_CONFIG
+
+    # a folder or an fsspec URL (s3://bucket/prefix); None: the convert flow's work folder
+    # (the store and the stage artifacts in one folder)
+    url: str | None = None
+
+
 class EngineConfig(BaseModel):
     """The whole configuration: one field per section. Adding a section is one line here."""
 
@@ -328,3 +338,4 @@ class EngineConfig(BaseModel):
     sim: SimConfig = Field(default_factory=SimConfig)
     solve: SolveConfig = Field(default_factory=SolveConfig)
     visual: VisualConfig = Field(default_factory=VisualConfig)
+    store: StoreConfig = Field(default_factory=StoreConfig)

@@ -78,12 +78,13 @@ def _commit(ctx: StageContext) -> dict[str, Any]:
                                   for name in ("ingest", "twin", "retarget", "solve", "render")},
                       episode_hash=ctx.input_hashes["episode"], source_path=str(ep.root),
                       code_version=rev or "unknown")
-    store = DatasetStore(ctx.artifacts.root)
+    url = getattr(ctx.config, "url", None)  # StoreConfig: None = beside the artifacts
+    store = DatasetStore(url or ctx.artifacts.root)
     attempt = store.write_episode(
         ep.id, rgb=rgb, proprio=proprio.astype(np.float32), action=action.astype(np.float32),
         object_poses=T_world_obj, object_names=names, robot_visible_mask=mask, fps=ep.fps,
         source=ep.meta.source, task=ep.meta.task, metrics=metrics, provenance=provenance)
-    return dict(episode=ep.id, attempt=attempt, frames=N, sr=metrics["sr"])
+    return dict(episode=ep.id, attempt=attempt, frames=N, sr=metrics["sr"], store=str(store.root))
 
 
 def _errors() -> tuple[type[BaseException], ...]:
@@ -95,6 +96,6 @@ def _errors() -> tuple[type[BaseException], ...]:
 
 RENDER = Stage(name="render", version="2", run=_render, config_section=("sim", "visual"),
                inputs=("episode", "twin", "retarget", "solve"), permanent_errors=_errors())
-COMMIT = Stage(name="commit", version="2", run=_commit, config_section=None,
+COMMIT = Stage(name="commit", version="3", run=_commit, config_section="store",
                inputs=("episode", "ingest", "twin", "retarget", "solve", "render"),
                permanent_errors=(EpisodeError, ValueError))

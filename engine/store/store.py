@@ -29,11 +29,18 @@ wins); the previous attempt becomes garbage, removed by :meth:`DatasetStore.gc` 
 than a grace period. Zarr groups are never renamed or moved; shared arrays are never appended to
 or resized; there is no consolidated metadata (it would go stale).
 
-Portability: all array and group I/O goes through a zarr ``Store`` object (``LocalStore``
-here; an fsspec/S3 root swaps in another store object). The few non-zarr operations (the
-commit record and store.json, listing ids, deleting a garbage attempt, file ages) are
-in :class:`_LocalFiles`, the one POSIX-specific part: on object storage they map to a single
-PUT (atomic per object), LIST, GET, DELETE of a prefix, and LastModified.
+Where it lives: ``root`` is a local folder, or an fsspec URL (``s3://bucket/prefix``,
+``gs://…``, ``memory://…``; ``file://`` is a local folder). All array and group I/O goes
+through a zarr ``Store`` object (``LocalStore`` for a folder, ``FsspecStore`` for a URL).
+The few non-zarr operations (the commit record and store.json, listing ids, deleting a
+garbage attempt, ages) go through :class:`_LocalFiles` (POSIX: temp file + fsync +
+``os.replace``) or :class:`_FsspecFiles` (object storage: one PUT per commit record —
+atomic per object, readers see the old or the new record —, LIST without a listings cache,
+GET, DELETE of a prefix, LastModified). The protocol is the same on both: every writer
+writes only under its own attempt prefix, and the commit record is written last.
+Credentials and endpoints come from the filesystem's usual configuration (for S3:
+``AWS_ACCESS_KEY_ID`` / ``AWS_SECRET_ACCESS_KEY`` / ``AWS_ENDPOINT_URL``) or
+``storage_options``.
 """
 
 from __future__ import annotations
@@ -60,7 +67,7 @@ from zarr.storage import LocalStore
 
 from .hashing import is_temp_name, to_jsonable
 
-__all__ = ["ATTEMPTS_DIR", "COMMITS_DIR", "DEFAULT_GC_GRACE_S", "FORMAT", "STORE_FILE",
+__all__ = ["ATTEMPTS_DIR", "COMMITS_DIR", "DEFAULT_GC_GRACE_S", "FORMAT", "STORE_FILE", "is_url",
            "VERSION", "DatasetStore", "EpisodeInfo", "EpisodeNotFoundError", "EpisodeReader",
            "StoreError"]
 
@@ -220,6 +227,86 @@ class _LocalFiles:
     def remove_file(self, key: str) -> None:
         """Delete the file ``key`` (missing is fine)."""
         (self.root / key).unlink(missing_ok=True)
+
+    def exists(self) -> bool:
+        """Whether the store's folder exists."""
+        return self.root.is_dir()
+
+    def is_file(self) -> bool:
+        """Whether the root is a plain file (not a store)."""
+        return self.root.exists() and not self.root.is_dir()
+
+    def make_root(self) -> None:
+        self.root.mkdir(parents=True, exist_ok=True)
+
+
+class _FsspecFiles:
+    """The same operations on an fsspec filesystem (object storage: S3, GCS, …). Listings
+    are never cached (another process may have committed since), writes are one PUT."""
+
+    def __init__(self, fs: Any, root: str) -> None:
+        self.fs, self.root = fs, root.rstrip("/")
+
+    def _path(self, key: str) -> str:
+        return f"{self.root}/{key}" if key else self.root
+
+    def read_bytes(self, key: str) -> bytes | None:
+        try:
+            return bytes(self.fs.cat_file(self._path(key)))
+        except (FileNotFoundError, IsADirectoryError, NotADirectoryError):
+            return None
+
+    def write_atomic(self, key: str, data: bytes) -> None:
+        """One PUT: on object storage an object appears whole or not at all."""
+        self.fs.pipe_file(self._path(key), data)
+
+    def list_names(self, prefix: str) -> list[str]:
+        path = self._path(prefix)
+        try:
+            self.fs.invalidate_cache(path)
+            names = self.fs.ls(path, detail=False)
+        except (FileNotFoundError, NotADirectoryError):
+            return []
+        return sorted({n.rstrip("/").rsplit("/", 1)[-1] for n in names
+                       if n.rstrip("/") != path})
+
+    def age_s(self, key: str) -> float | None:
+        try:
+            info = self.fs.info(self._path(key))
+        except FileNotFoundError:
+            return None
+        t = info.get("LastModified") or info.get("mtime") or info.get("created")
+        if t is None:
+            return None
+        return time.time() - (t.timestamp() if isinstance(t, datetime) else float(t))
+
+    def remove_tree(self, key: str) -> None:
+        try:
+            self.fs.rm(self._path(key), recursive=True)
+        except FileNotFoundError:
+            pass
+
+    def remove_file(self, key: str) -> None:
+        try:
+            self.fs.rm_file(self._path(key))
+        except FileNotFoundError:
+            pass
+
+    def exists(self) -> bool:
+        return bool(self.list_names("")) or self.fs.isdir(self.root)
+
+    def is_file(self) -> bool:
+        return self.fs.isfile(self.root)
+
+    def make_root(self) -> None:
+        """Nothing to make: a prefix exists once an object is under it."""
+
+
+def is_url(root: str | os.PathLike[str]) -> bool:
+    """Whether ``root`` names an fsspec URL (``s3://…``) rather than a local folder
+    (``file://…`` counts as a local folder)."""
+    text = os.fspath(root)
+    return "://" in text and not text.startswith("file://")
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -393,41 +480,72 @@ class DatasetStore:
     """
 
     def __init__(self, root: str | os.PathLike[str], *, create: bool = False,
-                 read_only: bool = False, rgb_frames_per_chunk: int = 1) -> None:
-        self.root = Path(root)
+                 read_only: bool = False, rgb_frames_per_chunk: int = 1,
+                 storage_options: Mapping[str, Any] | None = None) -> None:
         if create and read_only:
             raise ValueError("create=True and read_only=True exclude each other")
         if rgb_frames_per_chunk < 1:
             raise ValueError(f"rgb_frames_per_chunk: must be >= 1, got {rgb_frames_per_chunk}")
         self.rgb_frames_per_chunk = int(rgb_frames_per_chunk)
         self.read_only = read_only
-        self._files = _LocalFiles(self.root)
-        self._open_or_create(create)
-        self._zstore = LocalStore(self.root, read_only=read_only)
+        self.storage_options = dict(storage_options or {})
+        text = os.fspath(root)
+        self.root: Path | str
+        if is_url(text):  # object storage through fsspec
+            import fsspec
+            from zarr.storage import FsspecStore
+
+            self.root = text.rstrip("/")
+            opts = {"use_listings_cache": False, **self.storage_options}
+            try:
+                fs, path = fsspec.core.url_to_fs(self.root, **opts)
+            except (ImportError, ValueError) as e:
+                raise StoreError(f"{self.root}: cannot open this URL ({e}); for s3:// "
+                                 "install the s3 extra (pip install '.[s3]')") from None
+            self._files: _LocalFiles | _FsspecFiles = _FsspecFiles(fs, path)
+            self._open_or_create(create)
+            self._zstore: Any = FsspecStore.from_url(self.root, storage_options=opts,
+                                                     read_only=read_only)
+        else:
+            self.root = Path(text[len("file://"):] if text.startswith("file://") else text)
+            self._files = _LocalFiles(self.root)
+            self._open_or_create(create)
+            self._zstore = LocalStore(self.root, read_only=read_only)
+
+    @property
+    def is_remote(self) -> bool:
+        """Whether the store is on object storage (an fsspec URL)."""
+        return isinstance(self._files, _FsspecFiles)
+
+    def _where(self, key: str = "") -> str:
+        """``root/key`` for messages."""
+        return f"{self.root}/{key}" if key else str(self.root)
 
     def __repr__(self) -> str:
         return f"DatasetStore({str(self.root)!r})"
 
     def __getstate__(self) -> dict[str, Any]:
         return {"root": self.root, "read_only": self.read_only,
-                "rgb_frames_per_chunk": self.rgb_frames_per_chunk}
+                "rgb_frames_per_chunk": self.rgb_frames_per_chunk,
+                "storage_options": self.storage_options}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__init__(state["root"], read_only=state["read_only"],  # type: ignore[misc]
-                      rgb_frames_per_chunk=state["rgb_frames_per_chunk"])
+                      rgb_frames_per_chunk=state["rgb_frames_per_chunk"],
+                      storage_options=state.get("storage_options"))
 
     def _open_or_create(self, create: bool) -> None:
-        root = self.root
-        if root.exists() and not root.is_dir():
+        root = self._where()
+        if self._files.is_file():
             raise StoreError(f"{root}: is a file, not a dataset store folder")
         raw = self._files.read_bytes(STORE_FILE)
         if raw is None:
             if not create:
-                if not root.exists():
+                if not self._files.exists():
                     raise StoreError(f"{root}: no such dataset store (the folder does not "
                                      "exist)")
                 raise StoreError(f"{root}: not a dataset store (no {STORE_FILE})")
-            root.mkdir(parents=True, exist_ok=True)
+            self._files.make_root()
             # temp files of a concurrent creator's store.json do not count as content
             if [n for n in self._files.list_names("") if not is_temp_name(n)]:
                 raw = self._files.read_bytes(STORE_FILE)  # another creator may have won
@@ -441,11 +559,11 @@ class DatasetStore:
         try:
             meta = json.loads(raw)
         except (UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise StoreError(f"{root / STORE_FILE}: not valid JSON ({e})") from None
+            raise StoreError(f"{self._where(STORE_FILE)}: not valid JSON ({e})") from None
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise StoreError(f"{root / STORE_FILE}: not an {FORMAT} store file")
+            raise StoreError(f"{self._where(STORE_FILE)}: not an {FORMAT} store file")
         if meta.get("version") != VERSION:
-            raise StoreError(f"{root / STORE_FILE}: store version {meta.get('version')!r} "
+            raise StoreError(f"{self._where(STORE_FILE)}: store version {meta.get('version')!r} "
                              f"is not supported (this code reads version {VERSION})")
 
     # -------------------------------------------------------------------- writing
