@@ -125,7 +125,7 @@ solve:                          # the solvers (engine/solve, docs/solve.md)
     seed: 0                     # sampling seed (results are reproducible)
   backtrack: true               # adaptive: an infeasible chunk redoes the previous one a mode up
   adaptive_margin: 1.0          # adaptive: a cheaper plan suffices if max e_t <= margin x C
-  adaptive_require_grip: false  # adaptive: ... and grips where the reference moves the object
+  adaptive_require_grip: true   # adaptive: ... and grips where the reference moves the object
   rl:                           # residual PPO per window (brax networks + PPO loss)
     envs: 64                    # parallel rollouts of the window per PPO iteration
     iterations: 12              # PPO iterations per window (the budget)

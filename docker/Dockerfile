@@ -32,7 +32,8 @@ COPY engine ./engine
 COPY tasks ./tasks
 COPY flows ./flows
 COPY configs ./configs
-RUN pip install .
+# the s3 extra (s3fs): a worker can commit into a store on object storage (--store s3://...)
+RUN pip install '.[s3]'
 
 ENTRYPOINT ["egoengine"]
 CMD ["--help"]

@@ -218,6 +218,8 @@ def test_cli_convert(sources: dict[str, Path], tmp_path: Path,
     assert "does not exist" in capsys.readouterr().err
     assert main(["convert", str(good), "--store", str(store), "synth.widht=3"]) == 2
     assert "unknown key" in capsys.readouterr().err
+    assert main(["convert", str(good), "--store", "s3://bucket/ds"]) == 2
+    assert "is a URL: give --work DIR" in capsys.readouterr().err
 
 
 def test_a_downstream_stage_drops_into_the_chain(sources: dict[str, Path],

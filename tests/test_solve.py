@@ -358,5 +358,6 @@ def test_cheaper_plan_must_grip_where_the_reference_moves() -> None:
         return WindowPlan("replay", np.zeros((w, 18)), tr, np.full(w, 0.1), w, 1.0, True, w)
     assert not _suffices(ctx, win, plan(grip_from=w))  # never grips while lifted
     assert _suffices(ctx, win, plan(grip_from=4))
-    cfg_off = SimpleNamespace(**{**vars(ctx), "cfg": SolveConfig()})
-    assert _suffices(cfg_off, win, plan(grip_from=w))  # the default: feasible is enough
+    assert SolveConfig().adaptive_require_grip  # the default
+    cfg_off = SimpleNamespace(**{**vars(ctx), "cfg": SolveConfig(adaptive_require_grip=False)})
+    assert _suffices(cfg_off, win, plan(grip_from=w))  # off: feasible is enough

@@ -286,7 +286,7 @@ class SolveConfig(BaseModel):
     # most adaptive_margin × C (1.0: any feasible plan; lower: keep a margin for later chunks)
     adaptive_margin: Annotated[StrictFloat, Field(gt=0, le=1, allow_inf_nan=False)] = 1.0
     # adaptive: a cheaper plan must also grip where the reference moves the object
-    adaptive_require_grip: StrictBool = False
+    adaptive_require_grip: StrictBool = True
     domain_randomization: DomainRandConfig = Field(default_factory=DomainRandConfig)
     preview: StrictBool = True
     preview_width: EvenPx = 480
