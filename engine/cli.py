@@ -125,8 +125,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("report", help="an HTML report of a dataset store (side-by-side "
                        "frames, metrics, links to the videos)")
-    p.add_argument("store", metavar="STORE", help="dataset store folder")
-    p.add_argument("--out", metavar="FILE", help="report path (default: STORE/report.html)")
+    p.add_argument("store", metavar="STORE", help="dataset store folder or fsspec URL")
+    p.add_argument("--out", metavar="FILE", help="report path (default: STORE/report.html; "
+                   "required for a URL)")
+    p.add_argument("--work", metavar="DIR", help="the convert run's --work folder, where the "
+                   "videos are (default: STORE)")
     p.set_defaults(func=cmd_report, config=None, overrides=[])
 
     p = sub.add_parser("config", help="inspect the configuration")
@@ -442,7 +445,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     from engine.report import write_report
     from engine.store.store import StoreError
     try:
-        path = write_report(args.store, args.out)
+        path = write_report(args.store, args.out, args.work)
     except StoreError as e:
         print(f"egoengine report: error: {e}", file=sys.stderr)
         return EXIT_FAILED

@@ -2,7 +2,7 @@
 frames (human | removed | robot), the solver and visual metrics, and links to the videos
 and artifacts it came from (the provenance's stage keys point into ``artifacts/``).
 
-    egoengine report STORE [--out STORE/report.html]
+    egoengine report STORE [--out STORE/report.html] [--work DIR]
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from engine.store.store import DatasetStore
+from engine.store.store import DatasetStore, StoreError, is_url
 
 
 def _strip(video: Path, out_png: Path, n: int = 4) -> bool:
@@ -36,11 +36,19 @@ def _fmt(v: Any) -> str:
     return html.escape(str(v))
 
 
-def write_report(store_path: str | Path, out: str | Path | None = None) -> Path:
-    """Write the report (and its PNG strips beside it); returns the HTML path."""
+def write_report(store_path: str | Path, out: str | Path | None = None,
+                 work: str | Path | None = None) -> Path:
+    """Write the report (and its PNG strips beside it); returns the HTML path. The videos
+    and strips come from the stage artifacts under ``work`` (default: the store folder,
+    where ``egoengine convert`` keeps them unless given ``--work``)."""
     store = DatasetStore(store_path, read_only=True)
-    root = Path(store_path).resolve()
-    out = Path(out) if out else root / "report.html"
+    remote = is_url(store_path)
+    if remote and out is None:
+        raise StoreError(f"{store_path}: the store is a URL: give the report a local path "
+                         "(--out FILE)")
+    root = str(store.root) if remote else Path(store_path).resolve()
+    art = Path(work).resolve() if work else (None if remote else Path(root))
+    out = Path(out) if out else Path(root) / "report.html"
     out.parent.mkdir(parents=True, exist_ok=True)
     assets = out.parent / (out.stem + "_files")
     assets.mkdir(exist_ok=True)
@@ -53,8 +61,9 @@ def write_report(store_path: str | Path, out: str | Path | None = None) -> Path:
     for info in store.episodes():
         ep = store.open_episode(info.id)
         keys = ep.provenance.get("stage_keys", {})
-        render_dir = root / "artifacts" / "render" / keys.get("render", "?")
-        solve_dir = root / "artifacts" / "solve" / keys.get("solve", "?")
+        arts = (art or Path("/nonexistent")) / "artifacts"  # no work folder: no previews
+        render_dir = arts / "render" / keys.get("render", "?")
+        solve_dir = arts / "solve" / keys.get("solve", "?")
         m = dict(ep.metrics)
         vis = m.pop("visual", {}) or {}
         parts.append(f"<h2>{html.escape(info.id)} <small>({html.escape(info.task)}, "

@@ -86,6 +86,9 @@ def test_rerun_is_cached(sources: dict[str, Path], tmp_path: Path) -> None:
     assert set(infos) == {rows["a"]["episode"], rows["b"]["episode"]}
     assert rows["a"]["render"]["robot_visible_frames"] > 0
     assert rows["a"]["episode"] == "mustard_seed0" and rows["b"]["episode"] == "hammer_seed1"
+    from engine.report import write_report
+    page = write_report(store).read_text()  # STORE/report.html, videos from STORE/artifacts
+    assert "2 committed episodes" in page and "observation.mp4</a>" in page
     artifacts = ArtifactStore(store)
     manifest = artifacts.lookup("ingest", rows["a"]["keys"]["ingest"])
     assert manifest is not None and manifest["summary"]["frames"] == 172
@@ -192,6 +195,13 @@ def test_store_on_object_storage(sources: dict[str, Path], tmp_path: Path,
     assert DatasetStore(f"{s3_bucket}/flow-a").open_episode(info.id).rgb.shape[0] == 172
     assert not (work / "store.json").exists()  # the store is not in the work folder
     assert ArtifactStore(work).lookup("render", first["keys"]["render"]) is not None
+    from engine.report import write_report
+    from engine.store.store import StoreError
+    with pytest.raises(StoreError, match="give the report a local path"):
+        write_report(f"{s3_bucket}/flow-a")
+    page = write_report(f"{s3_bucket}/flow-a", tmp_path / "r.html", work).read_text()
+    assert "1 committed episodes" in page and "mustard_seed0" in page
+    assert "observation.mp4</a>" in page  # the videos found in the work folder
     second = go(f"{s3_bucket}/flow-b")
     assert second["stages"] == {**all_("Cached"), "commit": "Completed"}
     assert [e.id for e in DatasetStore(f"{s3_bucket}/flow-b").episodes()] == [info.id]

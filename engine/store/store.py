@@ -67,9 +67,9 @@ from zarr.storage import LocalStore
 
 from .hashing import is_temp_name, to_jsonable
 
-__all__ = ["ATTEMPTS_DIR", "COMMITS_DIR", "DEFAULT_GC_GRACE_S", "FORMAT", "STORE_FILE", "is_url",
+__all__ = ["ATTEMPTS_DIR", "COMMITS_DIR", "DEFAULT_GC_GRACE_S", "FORMAT", "STORE_FILE",
            "VERSION", "DatasetStore", "EpisodeInfo", "EpisodeNotFoundError", "EpisodeReader",
-           "StoreError"]
+           "StoreError", "is_url"]
 
 log = logging.getLogger(__name__)
 
