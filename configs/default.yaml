@@ -139,6 +139,7 @@ solve:                          # the solvers (engine/solve, docs/solve.md)
     clipping_epsilon: 0.2
     init_noise_std: 0.5         # initial policy std (residual units)
     residual_scale: 1.0         # residual of 1 = the MPC noise std (m / rad)
+    action_repeat: 10           # the policy acts every N control steps, holding its residual
     early_stop: true            # stop once a sampled window is feasible and stops improving
     seed: 0
   domain_randomization:         # randomised copies every sample is scored on (1 = off)

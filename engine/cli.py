@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import os
 import re
@@ -533,6 +534,21 @@ def split_paths_and_overrides(items: Sequence[str]) -> tuple[list[str], list[str
     return paths, overrides
 
 
+class _FinishedTasks(logging.Handler):
+    """Feeds a :class:`Progress` bar from Prefect's task-run log: one step per stage task
+    that reaches a final state (Completed, Cached, Failed); a stage whose upstream failed
+    never runs, so a batch with failures ends short of the total."""
+
+    def __init__(self, progress: Progress, total: int) -> None:
+        super().__init__(logging.INFO)
+        self.progress, self.total, self.done = progress, total, 0
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.getMessage().startswith("Finished in state"):
+            self.done += 1
+            self.progress(min(self.done, self.total), self.total, "convert: stages")
+
+
 def cmd_convert(args: argparse.Namespace) -> int:
     """``egoengine convert PATH... --store STORE``: checks, then the flow, then the table."""
     if args.retries < 0:
@@ -565,7 +581,7 @@ def cmd_convert(args: argparse.Namespace) -> int:
         # Prefect's ephemeral server gets 20 s to start by default: too little on a busy
         # 2-core worker; a user's explicit setting wins.
         os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "90")
-        from flows.convert import ConvertParams, convert, with_dask  # Prefect loads here
+        from flows.convert import CHAIN, ConvertParams, convert, with_dask  # Prefect loads here
     except ImportError as e:
         print(f"egoengine convert: error: the convert flow is not available: {e}",
               file=sys.stderr)
@@ -576,7 +592,15 @@ def cmd_convert(args: argparse.Namespace) -> int:
     if args.dask < 0:
         raise UsageError(f"--dask must be >= 0, got {args.dask}")
     flow_fn = with_dask(args.dask) if args.dask else convert
-    state = flow_fn(params, return_state=True)
+    progress = Progress()
+    counter = _FinishedTasks(progress, total=len(paths) * len(CHAIN))
+    task_log = logging.getLogger("prefect.task_runs")
+    task_log.addHandler(counter)
+    try:
+        state = flow_fn(params, return_state=True)
+    finally:
+        task_log.removeHandler(counter)
+        progress.close()
     rows = state.result(raise_on_failure=False)
     if not isinstance(rows, list):
         print(f"egoengine convert: error: the flow failed: {state.message or rows}",

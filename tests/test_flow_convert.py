@@ -219,6 +219,7 @@ def test_cli_convert(sources: dict[str, Path], tmp_path: Path,
     rows = {r["episode"]: r for r in json.loads(out)}
     assert rows["mustard_seed0"]["status"] == "ok" and rows["broken"]["status"] == "failed"
     assert f"egoengine convert: {broken}: ingest: EpisodeError" in err and "hands.npz" in err
+    assert "[convert: stages] 6/12" in err  # the stage bar (7 of 12 run: ingest fails)
     assert main(["convert", str(good), "--store", str(store), "synth.fps=15", *FAST]) == 0
     out, _ = capsys.readouterr()
     assert out.splitlines()[1].split()[:2] == ["mustard_seed0", "cached"]

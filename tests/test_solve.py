@@ -228,6 +228,27 @@ def test_rl_and_adaptive_modes_count_every_step(case) -> None:
     be.close()
 
 
+def test_rl_action_repeat_holds_the_residual(case) -> None:
+    """solve.rl.action_repeat=k: the policy's residual (executed control − reference) is
+    held for k control steps; every simulated step is still counted."""
+    k = 5
+    cfg = _cfg(*RL_SMALL, f"solve.rl.action_repeat={k}", "solve.rl.early_stop=false")
+    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
+                      cfg, max_steps=20)
+    be = CPURollout(pb.scene, threads=2)
+    res = solve(pb, be, cfg.solve, mode="rl")
+    c = res.chunks[0]
+    assert c["sim_steps"]["rl"] == c["window"] * (8 * c["iterations"] + 1) == res.metrics.sim_steps
+    sc = pb.scene
+    free = ~np.isclose(res.ctrl, sc.ctrl_low) & ~np.isclose(res.ctrl, sc.ctrl_high)
+    resid = res.ctrl - pb.reference.ctrl[1:21]  # the first window's nominal: the reference
+    blocks = resid[:20].reshape(20 // k, k, -1)
+    held = np.abs(blocks - blocks[:, :1]).max(axis=1)
+    assert np.all(held[free[:20].reshape(20 // k, k, -1).all(axis=1)] < 1e-9)
+    assert np.abs(resid[:20]).max() > 1e-6  # the residual is not zero
+    be.close()
+
+
 def test_killed_solve_resumes_at_its_last_chunk(tmp_path) -> None:
     """A real ``egoengine solve --mode adaptive`` killed with SIGKILL after a committed
     chunk resumes there and, seeded, ends with the same result as an uninterrupted run."""

@@ -249,19 +249,24 @@ def _writer(root: str, w: int, barrier: Any, results: Any) -> None:
     results.put((w, attempts))
 
 
-def test_concurrent_writer_processes(tmp_path: Path) -> None:
-    root = tmp_path / "store"
-    DatasetStore(root, create=True)
-    ctx = mp.get_context("spawn")
+def run_writers(root: str, timeout_s: float = 120) -> dict[int, dict[str, str]]:
+    """Three :func:`_writer` processes at once on the store ``root``: {writer: attempts}."""
+    ctx = mp.get_context("spawn")  # children inherit the environment (an S3 endpoint)
     barrier, results = ctx.Barrier(3), ctx.Queue()
-    procs = [ctx.Process(target=_writer, args=(str(root), w, barrier, results))
-             for w in range(3)]
+    procs = [ctx.Process(target=_writer, args=(root, w, barrier, results)) for w in range(3)]
     for p in procs:
         p.start()
-    got = dict(results.get(timeout=120) for _ in procs)
+    got = dict(results.get(timeout=timeout_s) for _ in procs)
     for p in procs:
         p.join(timeout=60)
         assert p.exitcode == 0
+    return got
+
+
+def test_concurrent_writer_processes(tmp_path: Path) -> None:
+    root = tmp_path / "store"
+    DatasetStore(root, create=True)
+    got = run_writers(str(root))
 
     store = DatasetStore(root)
     infos = store.episodes()

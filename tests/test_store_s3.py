@@ -6,7 +6,6 @@ stage artifacts stay in a local work folder."""
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import subprocess
 import sys
 import uuid
@@ -17,7 +16,7 @@ import pytest
 
 from engine.store import store as store_mod
 from engine.store.store import DatasetStore, EpisodeNotFoundError, StoreError
-from tests.test_store import SHARED, T, _writer, make_episode
+from tests.test_store import SHARED, T, make_episode, run_writers
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -63,15 +62,7 @@ def test_round_trip_recommit_gc_on_s3(s3_bucket: str) -> None:
 def test_concurrent_writer_processes_on_s3(s3_bucket: str) -> None:
     url = fresh(s3_bucket)
     DatasetStore(url, create=True)
-    ctx = mp.get_context("spawn")  # children inherit the endpoint from the environment
-    barrier, results = ctx.Barrier(3), ctx.Queue()
-    procs = [ctx.Process(target=_writer, args=(url, w, barrier, results)) for w in range(3)]
-    for p in procs:
-        p.start()
-    got = dict(results.get(timeout=300) for _ in procs)
-    for p in procs:
-        p.join(timeout=60)
-        assert p.exitcode == 0
+    got = run_writers(url, timeout_s=300)
     store = DatasetStore(url)
     infos = store.episodes()
     expected = {f"w{w}_e{j}" for w in range(3) for j in range(4)} | {SHARED}

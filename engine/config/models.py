@@ -252,6 +252,9 @@ class RLConfig(BaseModel):
     clipping_epsilon: PositiveFloat = 0.2
     init_noise_std: PositiveFloat = 0.5
     residual_scale: PositiveFloat = 1.0
+    # the policy acts every ``action_repeat`` control steps and its residual is held in
+    # between: exploration correlated over that many steps (MPC's knot noise is smooth)
+    action_repeat: Annotated[StrictInt, Field(ge=1, le=64)] = 10
     early_stop: StrictBool = True  # stop once a sampled window is feasible and stops improving
     seed: StrictInt = 0
 

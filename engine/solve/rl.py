@@ -182,32 +182,42 @@ def train_window(ctx, win):
     if agent is None or agent.obs_size != obs_size or agent.act_size != nu:
         agent = ctx.rl_agent = ResidualPPO(obs_size, nu, cfg)
 
+    k_rep = cfg.action_repeat
+
     def episode(deterministic: bool, n: int):
-        """Roll the policy over the window for n envs: arrays for PPO + the trajectory."""
+        """Roll the policy over the window for n envs: arrays for PPO (one transition per
+        decision, every ``action_repeat`` control steps, its reward summed over the steps
+        it was held) + the per-step controls and trajectory."""
         st, pos, quat = s0[:n], p0[:n], r0[:n]
         alive = np.ones(n, bool)
         O, A, R, D, TR, NO, EX, U, steps = [], [], [], [], [], [], [], [], []
-        for t in range(w):
-            o = _observe(ctx, win, t, *robot(st), pos, quat)
+        for t0 in range(0, w, k_rep):
+            o = _observe(ctx, win, t0, *robot(st), pos, quat)
             a, ex = agent.act(o, deterministic)
-            u = np.clip(win.nominal[t][None] + a * scale, sc.ctrl_low, sc.ctrl_high)
-            tr = backend.rollout(st, u[:, None], var[:n])
-            e, _, _ = tracking_error(tr.obj_pos, tr.obj_quat, ctx.P[win.k0 + t][None],
-                                     ctx.Q[win.k0 + t][None], obj, sym)
-            e = e[:, 0]
-            grip = (tr.thumb_contact & tr.other_contact).any(-1)[:, 0]
-            done = e > C
-            R.append(np.where(alive & ~done, C - e + obj.contact_bonus * grip, 0.0))
-            D.append(np.where(alive & done, 0.0, 1.0))
-            TR.append((~alive).astype(np.float32))
-            alive &= ~done
-            st, pos, quat = tr.state[:, 0], tr.obj_pos[:, 0], tr.obj_quat[:, 0]
-            NO.append(_observe(ctx, win, min(t + 1, w - 1), *robot(st), pos, quat))
+            was_alive = alive.copy()
+            r = np.zeros(n)
+            ended = np.zeros(n, bool)  # terminated during this decision
+            for t in range(t0, min(t0 + k_rep, w)):
+                u = np.clip(win.nominal[t][None] + a * scale, sc.ctrl_low, sc.ctrl_high)
+                tr = backend.rollout(st, u[:, None], var[:n])
+                e, _, _ = tracking_error(tr.obj_pos, tr.obj_quat, ctx.P[win.k0 + t][None],
+                                         ctx.Q[win.k0 + t][None], obj, sym)
+                e = e[:, 0]
+                grip = (tr.thumb_contact & tr.other_contact).any(-1)[:, 0]
+                done = e > C
+                r += np.where(alive & ~done, C - e + obj.contact_bonus * grip, 0.0)
+                ended |= alive & done
+                alive &= ~done
+                st, pos, quat = tr.state[:, 0], tr.obj_pos[:, 0], tr.obj_quat[:, 0]
+                U.append(u)
+                steps.append(tr)
+            R.append(r)
+            D.append(np.where(ended, 0.0, 1.0))
+            TR.append((~was_alive).astype(np.float32))
+            NO.append(_observe(ctx, win, min(t0 + k_rep, w - 1), *robot(st), pos, quat))
             O.append(o)
             A.append(a)
             EX.append(ex)
-            U.append(u)
-            steps.append(tr)
         return O, A, R, D, TR, NO, EX, np.stack(U, 1), _concat(steps)
 
     best, sim, last_best, it_done = None, 0, -np.inf, 0
