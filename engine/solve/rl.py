@@ -10,7 +10,11 @@ normaliser; brax's clipped PPO loss with GAE) observes
 
 and outputs a residual in [-1, 1] per actuator, scaled by ``rl.residual_scale`` × the
 MPC noise (metres / radians) and added to the nominal controls (the reference, refined
-by earlier windows). Episodes are the window itself: ``rl.envs`` rollouts from the
+by earlier windows). The policy acts every ``rl.action_repeat`` control steps and its
+residual is held in between (a decision's reward is the sum over the steps it was held):
+exploration correlated over that many steps, as MPC's knot noise is smooth over the
+window — with one decision per step the per-step Gaussian noise averages out through the
+position servos. Episodes are the window itself: ``rl.envs`` rollouts from the
 chunk's start state (DR copy ``i % n_dr`` for env i), stepped one control step at a time
 through the rollout backend — so the same code trains on the CPU backend
 (``mujoco.rollout``) and on MJX. The step reward is the objective's (C − e_t plus the
