@@ -47,8 +47,10 @@ def store(tmp_path: Path) -> DatasetStore:
 
 
 def attempt_dirs(store: DatasetStore) -> list[str]:
-    return sorted(f"{p.parent.name}/{p.name}" for p in (store.root / "attempts").glob("*/*")
-                  if p.is_dir())
+    """``"<episode>/<attempt>"`` of every attempt in the store (a folder or a bucket)."""
+    files = store._files
+    return sorted(f"{e}/{a}" for e in files.list_names("attempts")
+                  for a in files.list_names(f"attempts/{e}") if a != "zarr.json")
 
 
 # ------------------------------------------------------------------------ round trip
@@ -263,10 +265,15 @@ def run_writers(root: str, timeout_s: float = 120) -> dict[int, dict[str, str]]:
     return got
 
 
-def test_concurrent_writer_processes(tmp_path: Path) -> None:
-    root = tmp_path / "store"
+@pytest.mark.parametrize("where", ["folder", "s3"])
+def test_concurrent_writer_processes(tmp_path: Path, where: str,
+                                     request: pytest.FixtureRequest) -> None:
+    """Three writer processes on one store, a folder or an S3 bucket (a local S3 server,
+    tests/conftest.py): none lost, none twice, the losing write the only garbage."""
+    root = (str(tmp_path / "store") if where == "folder"
+            else f"{request.getfixturevalue('s3_bucket')}/writers")
     DatasetStore(root, create=True)
-    got = run_writers(str(root))
+    got = run_writers(root, timeout_s=300)
 
     store = DatasetStore(root)
     infos = store.episodes()

@@ -1,6 +1,6 @@
 """The dataset store on object storage (an fsspec URL) against a local S3-compatible
-server (moto's; tests/conftest.py): the commit protocol, concurrent writer processes,
-the ``egoengine store`` CLI, and the convert flow writing its episodes to S3 while its
+server (moto's; tests/conftest.py): the commit protocol, the ``egoengine store`` CLI
+(concurrent writer processes: tests/test_store.py, on a folder and on S3), and the convert flow writing its episodes to S3 while its
 stage artifacts stay in a local work folder."""
 
 from __future__ import annotations
@@ -16,19 +16,13 @@ import pytest
 
 from engine.store import store as store_mod
 from engine.store.store import DatasetStore, EpisodeNotFoundError, StoreError
-from tests.test_store import SHARED, T, make_episode, run_writers
+from tests.test_store import T, attempt_dirs, make_episode
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def fresh(bucket: str) -> str:
     return f"{bucket}/{uuid.uuid4().hex[:8]}"
-
-
-def attempts(store: DatasetStore) -> list[str]:
-    files = store._files
-    return sorted(f"{e}/{a}" for e in files.list_names("attempts")
-                  for a in files.list_names(f"attempts/{e}") if a != "zarr.json")
 
 
 def test_round_trip_recommit_gc_on_s3(s3_bucket: str) -> None:
@@ -54,29 +48,9 @@ def test_round_trip_recommit_gc_on_s3(s3_bucket: str) -> None:
     assert store.open_episode("ep_1").attempt == second and store.episodes()[0].frames == T + 1
     assert store.gc() == []  # within the grace period
     assert sorted(store.gc(grace_s=0)) == sorted([f"ep_1/{first}", f"ep_2/{'0' * 32}"])
-    assert attempts(store) == [f"ep_1/{second}"]
+    assert attempt_dirs(store) == [f"ep_1/{second}"]
     with pytest.raises(StoreError, match="read-only"):
         DatasetStore(url, read_only=True).write_episode("x", **make_episode(4))
-
-
-def test_concurrent_writer_processes_on_s3(s3_bucket: str) -> None:
-    url = fresh(s3_bucket)
-    DatasetStore(url, create=True)
-    got = run_writers(url, timeout_s=300)
-    store = DatasetStore(url)
-    infos = store.episodes()
-    expected = {f"w{w}_e{j}" for w in range(3) for j in range(4)} | {SHARED}
-    assert sorted(i.id for i in infos) == sorted(expected)  # none lost, none twice
-    for info in infos:
-        r = store.open_episode(info.id)
-        seed = r.metrics["seed"]
-        if info.id == SHARED:
-            assert seed - 1000 in (0, 1) and info.attempt == got[seed - 1000][SHARED]
-        else:
-            assert seed == 100 * int(info.id[1]) + int(info.id[-1])
-        np.testing.assert_array_equal(r.rgb[...], make_episode(seed)["rgb"])
-    assert len(attempts(store)) == 14
-    assert len(store.gc(grace_s=0)) == 1 and len(store.episodes()) == 13
 
 
 def test_cli_store_info_on_s3(s3_bucket: str) -> None:
