@@ -563,8 +563,9 @@ def cmd_convert(args: argparse.Namespace) -> int:
             raise UsageError(f"episode folder {path} {what}")
     from engine.store.store import DatasetStore, StoreError, is_url
 
-    store = args.store if is_url(args.store) else str(Path(args.store))
-    if is_url(store):
+    remote = is_url(args.store)
+    store = args.store if remote else str(Path(args.store))
+    if remote:
         if not args.work:
             raise UsageError(f"--store {store} is a URL: give --work DIR, a local or shared "
                              "folder for the stage artifacts")

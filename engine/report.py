@@ -15,6 +15,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from engine.store.artifacts import ArtifactStore
 from engine.store.store import DatasetStore, StoreError, is_url
 
 
@@ -36,6 +37,18 @@ def _fmt(v: Any) -> str:
     return html.escape(str(v))
 
 
+def _artifact_dir(arts: ArtifactStore | None, stage: str, key: Any) -> Path | None:
+    """Folder of the committed artifact ``(stage, key)`` an episode's provenance names, or
+    ``None`` (no artifact store, no such key, not committed)."""
+    if arts is None or not isinstance(key, str):
+        return None
+    try:
+        manifest = arts.lookup(stage, key)
+    except ValueError:  # not a stage key
+        return None
+    return None if manifest is None else arts.dir_of(manifest)
+
+
 def write_report(store_path: str | Path, out: str | Path | None = None,
                  work: str | Path | None = None) -> Path:
     """Write the report (and its PNG strips beside it); returns the HTML path. The videos
@@ -46,8 +59,13 @@ def write_report(store_path: str | Path, out: str | Path | None = None,
     if remote and out is None:
         raise StoreError(f"{store_path}: the store is a URL: give the report a local path "
                          "(--out FILE)")
-    root = str(store.root) if remote else Path(store_path).resolve()
-    art = Path(work).resolve() if work else (None if remote else Path(root))
+    root = store.root if remote else Path(store_path).resolve()
+    # the stage artifacts (videos, previews): none to show for a URL store without ``work``
+    arts: ArtifactStore | None = None
+    if work:
+        arts = ArtifactStore(Path(work).resolve())
+    elif not remote:
+        arts = ArtifactStore(root)
     out = Path(out) if out else Path(root) / "report.html"
     out.parent.mkdir(parents=True, exist_ok=True)
     assets = out.parent / (out.stem + "_files")
@@ -61,16 +79,15 @@ def write_report(store_path: str | Path, out: str | Path | None = None,
     for info in store.episodes():
         ep = store.open_episode(info.id)
         keys = ep.provenance.get("stage_keys", {})
-        arts = (art or Path("/nonexistent")) / "artifacts"  # no work folder: no previews
-        render_dir = arts / "render" / keys.get("render", "?")
-        solve_dir = arts / "solve" / keys.get("solve", "?")
+        render_dir = _artifact_dir(arts, "render", keys.get("render"))
+        solve_dir = _artifact_dir(arts, "solve", keys.get("solve"))
         m = dict(ep.metrics)
         vis = m.pop("visual", {}) or {}
         parts.append(f"<h2>{html.escape(info.id)} <small>({html.escape(info.task)}, "
                      f"{info.frames} frames at {info.fps:g} fps, committed "
                      f"{html.escape(info.committed_at)})</small></h2>")
         png = assets / f"{info.id}_side_by_side.png"
-        if _strip(render_dir / "side_by_side.mp4", png):
+        if render_dir is not None and _strip(render_dir / "side_by_side.mp4", png):
             parts.append(f"<p><img src='{assets.name}/{png.name}' "
                          "alt='human | removed | robot'></p>")
         rows = [("solver " + k, _fmt(v)) for k, v in m.items()]
@@ -82,8 +99,10 @@ def write_report(store_path: str | Path, out: str | Path | None = None,
         parts.append("<table><tr><th>metric</th><th>value</th></tr>" + "".join(
             f"<tr><td>{html.escape(k)}</td><td>{v}</td></tr>" for k, v in rows) + "</table>")
         links = [(render_dir / f, f) for f in ("side_by_side.mp4", "observation.mp4",
-                                               "removed.mp4", "real_robot.mp4", "render.json")]
-        links += [(solve_dir / f, f"solve {f}") for f in ("preview.mp4", "solve.json")]
+                                               "removed.mp4", "real_robot.mp4", "render.json")
+                 if render_dir is not None]
+        links += [(solve_dir / f, f"solve {f}") for f in ("preview.mp4", "solve.json")
+                  if solve_dir is not None]
         parts.append("<p>" + " · ".join(
             f"<a href='{p.as_uri()}'>{html.escape(t)}</a>" for p, t in links if p.is_file())
             + "</p>")

@@ -2,8 +2,9 @@
 
 ``stage_task(stage)`` turns an :class:`engine.pipeline.Stage` into a task
 ``(inputs, cfg, store, label) -> manifest``; ``for_store(task, store, retries=...)`` binds it,
-inside a flow, to the store whose ``artifacts/`` it writes and whose ``prefect-results/``
-holds Prefect's result records. The task returns only the small manifest, never arrays.
+inside a flow, to the folder whose ``artifacts/`` it writes and whose ``prefect-results/``
+holds Prefect's result records: the convert flow's work folder (the dataset store's own
+folder unless the flow is given ``work``). The task returns only the small manifest, never arrays.
 
 Caching: Prefect's cache key is OUR stage key (``engine.pipeline.stage_cache_key``: input
 hashes + config section + stage version), prefixed with the stage name. A re-run finds the

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from engine.config import EngineConfig
+from engine.config import EngineConfig, StoreConfig
 from engine.episode import EpisodeError, read_episode
 
 from .stage import Stage, StageContext
@@ -78,8 +78,8 @@ def _commit(ctx: StageContext) -> dict[str, Any]:
                                   for name in ("ingest", "twin", "retarget", "solve", "render")},
                       episode_hash=ctx.input_hashes["episode"], source_path=str(ep.root),
                       code_version=rev or "unknown")
-    url = getattr(ctx.config, "url", None)  # StoreConfig: None = beside the artifacts
-    store = DatasetStore(url or ctx.artifacts.root)
+    assert isinstance(ctx.config, StoreConfig)  # url None: the store beside the artifacts
+    store = DatasetStore(ctx.config.url or ctx.artifacts.root)
     attempt = store.write_episode(
         ep.id, rgb=rgb, proprio=proprio.astype(np.float32), action=action.astype(np.float32),
         object_poses=T_world_obj, object_names=names, robot_visible_mask=mask, fps=ep.fps,

@@ -263,8 +263,7 @@ class _FsspecFiles:
     def list_names(self, prefix: str) -> list[str]:
         path = self._path(prefix)
         try:
-            self.fs.invalidate_cache(path)
-            names = self.fs.ls(path, detail=False)
+            names = self.fs.ls(path, detail=False)  # the filesystem keeps no listings cache
         except (FileNotFoundError, NotADirectoryError):
             return []
         return sorted({n.rstrip("/").rsplit("/", 1)[-1] for n in names
@@ -496,7 +495,8 @@ class DatasetStore:
             from zarr.storage import FsspecStore
 
             self.root = text.rstrip("/")
-            opts = {"use_listings_cache": False, **self.storage_options}
+            # never a cached LIST: another writer may have committed since
+            opts = {**self.storage_options, "use_listings_cache": False}
             try:
                 fs, path = fsspec.core.url_to_fs(self.root, **opts)
             except (ImportError, ValueError) as e:
