@@ -72,6 +72,7 @@ def _chunk_log(res) -> list[dict]:
                                   C - e[:min(k, res.metrics.tau)], 0.0)))
         out.append(dict(start=ch["start"], mode=ch["mode"], tried=ch.get("tried", [ch["mode"]]),
                         feasible=ch.get("feasible", True), sim_steps=int(sim),
+                        wall_s=ch.get("wall_s", {}),
                         reward_sum=round(r, 4)))
     return out
 
@@ -96,6 +97,9 @@ def main(argv=None) -> int:
                     help="rollout threads per job (default: cores / jobs)")
     ap.add_argument("--json", required=True)
     ap.add_argument("--jsonl", help="also append each episode's row here as it finishes")
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the episodes already in --jsonl and solve only the missing "
+                         "(case, mode) pairs; the table is made from all of them")
     ap.add_argument("--config", help="YAML preset, e.g. configs/sim_mjx.yaml")
     ap.add_argument("overrides", nargs="*", help="config overrides key=value")
     a = ap.parse_args(argv)
@@ -112,8 +116,19 @@ def main(argv=None) -> int:
     threads = a.threads or max(1, (os.cpu_count() or 1) // a.jobs)
     t0 = time.perf_counter()
     rows: list[dict] = []
+    if a.resume:
+        if not a.jsonl:
+            ap.error("--resume needs --jsonl (the episodes of the earlier run)")
+        if Path(a.jsonl).is_file():
+            names = {Path(c).name for c in cases}
+            rows = [r for r in map(json.loads, Path(a.jsonl).read_text().splitlines())
+                    if r["case"] in names and r["mode"] in modes]
+            print(f"resuming: {len(rows)} episodes from {a.jsonl}", flush=True)
+    done = {(r["case"], r["mode"]) for r in rows}
+    todo = [(c, [m for m in modes if (Path(c).name, m) not in done]) for c in cases]
     with ProcessPoolExecutor(a.jobs) as ex:
-        futs = {ex.submit(_solve_case, c, modes, a.overrides, threads, a.config): c for c in cases}
+        futs = {ex.submit(_solve_case, c, ms, a.overrides, threads, a.config): c
+                for c, ms in todo if ms}
         for f in as_completed(futs):  # rows land as episodes finish (a timeout keeps them)
             for r in f.result():
                 rows.append(r)

@@ -15,8 +15,8 @@ residual is held in between (a decision's reward is the sum over the steps it wa
 exploration correlated over that many steps, as MPC's knot noise is smooth over the
 window — with one decision per step the per-step Gaussian noise averages out through the
 position servos. Episodes are the window itself: ``rl.envs`` rollouts from the
-chunk's start state (DR copy ``i % n_dr`` for env i), stepped one control step at a time
-through the rollout backend — so the same code trains on the CPU backend
+chunk's start state (DR copy ``i % n_dr`` for env i), stepped one decision (its
+``action_repeat`` control steps) per rollout-backend call — so the same code trains on the CPU backend
 (``mujoco.rollout``) and on MJX. The step reward is the objective's (C − e_t plus the
 contact bonus while alive); a step with e_t > C terminates the episode; steps after it
 are masked (truncation) but still simulated and counted in the Cost.
@@ -39,7 +39,7 @@ from engine.sim.rollout import Trajectory
 
 
 def _concat(steps: list[Trajectory]) -> Trajectory:
-    """One-step trajectories → one [B, T] trajectory."""
+    """Consecutive trajectories (one per decision) → one [B, T] trajectory."""
     return Trajectory(*(np.concatenate([getattr(s, f) for s in steps], axis=1)
                         for f in ("state", "obj_pos", "obj_quat", "thumb_contact",
                                   "other_contact")), steps[0].nq)
@@ -201,20 +201,22 @@ def train_window(ctx, win):
             was_alive = alive.copy()
             r = np.zeros(n)
             ended = np.zeros(n, bool)  # terminated during this decision
-            for t in range(t0, min(t0 + k_rep, w)):
-                u = np.clip(win.nominal[t][None] + a * scale, sc.ctrl_low, sc.ctrl_high)
-                tr = backend.rollout(st, u[:, None], var[:n])
-                e, _, _ = tracking_error(tr.obj_pos, tr.obj_quat, ctx.P[win.k0 + t][None],
-                                         ctx.Q[win.k0 + t][None], obj, sym)
-                e = e[:, 0]
-                grip = (tr.thumb_contact & tr.other_contact).any(-1)[:, 0]
-                done = e > C
-                r += np.where(alive & ~done, C - e + obj.contact_bonus * grip, 0.0)
+            t1 = min(t0 + k_rep, w)
+            # the held residual over the decision's steps: one backend call for all of them
+            u = np.clip(win.nominal[t0:t1][None] + (a * scale)[:, None],
+                        sc.ctrl_low, sc.ctrl_high)  # [n, t1 - t0, nu]
+            tr = backend.rollout(st, u, var[:n])
+            e, _, _ = tracking_error(tr.obj_pos, tr.obj_quat, ctx.P[win.k0 + t0:win.k0 + t1],
+                                     ctx.Q[win.k0 + t0:win.k0 + t1], obj, sym)
+            grip = (tr.thumb_contact & tr.other_contact).any(-1)  # [n, t1 - t0]
+            for j in range(t1 - t0):
+                done = e[:, j] > C
+                r += np.where(alive & ~done, C - e[:, j] + obj.contact_bonus * grip[:, j], 0.0)
                 ended |= alive & done
                 alive &= ~done
-                st, pos, quat = tr.state[:, 0], tr.obj_pos[:, 0], tr.obj_quat[:, 0]
-                U.append(u)
-                steps.append(tr)
+            st, pos, quat = tr.state[:, -1], tr.obj_pos[:, -1], tr.obj_quat[:, -1]
+            U.append(u)
+            steps.append(tr)
             R.append(r)
             D.append(np.where(ended, 0.0, 1.0))
             TR.append((~was_alive).astype(np.float32))
@@ -222,7 +224,7 @@ def train_window(ctx, win):
             O.append(o)
             A.append(a)
             EX.append(ex)
-        return O, A, R, D, TR, NO, EX, np.stack(U, 1), _concat(steps)
+        return O, A, R, D, TR, NO, EX, np.concatenate(U, 1), _concat(steps)
 
     best, sim, last_best, it_done = None, 0, -np.inf, 0
 

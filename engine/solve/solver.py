@@ -331,10 +331,12 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
         win = Window(k0, w, _dr_initial_states(problem, st["state"], ctx.n_dr, xy, ctx.rng),
                      st["nominal"][k0:k0 + w].copy(), st["prev"], p_start, q_start)
         first = st.get("ladder_from", 0)
-        best, level, tried, spent = None, first, [], {}
+        best, level, tried, spent, walls = None, first, [], {}, {}
         for idx in range(first, len(ladder)):
             m = ladder[idx]
+            t_plan = time.perf_counter()
             plan = PLANNERS[m](ctx, win)
+            walls[m] = round(time.perf_counter() - t_plan, 4)
             st["sim"] += plan.sim_steps
             spent[m] = plan.sim_steps
             tried.append(m)
@@ -367,7 +369,7 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
         out["c"].append((tr.thumb_contact & tr.other_contact).any(-1)[0, :h])
         rec = dict(start=k0, steps=h, window=w, mode=best.mode, feasible=best.feasible,
                    score=round(best.total, 4), tau=best.tau, tried=tried,
-                   sim_steps=spent, **best.info)
+                   sim_steps=spent, wall_s=walls, **best.info)
         if first:
             rec["backtracked"] = True
         st["chunks"].append(rec)
