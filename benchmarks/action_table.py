@@ -10,7 +10,8 @@ over the successful episodes (every sample, iteration and DR copy counted).
     python benchmarks/action_table.py --modes replay,mpc --seeds 5 --jobs 2 \
         --json benchmarks/results/action_table.json
 
-JSON: ``{mode: {sr, step, reward, cost, wall_s, episodes, per_task: {task: {...}}},
+JSON: ``{mode: {sr, step, reward, cost, wall_s, window_wall_s, episodes, per_task: {task:
+{...}}},
 "episodes": [...], "meta": {...}}``. Extra ``key=value`` items are config overrides.
 """
 
@@ -83,6 +84,14 @@ def _aggregate(rows: list[dict]) -> dict:
           for r in rows]
     a = aggregate(ms)
     a["wall_s"] = round(sum(r["wall_s"] for r in rows), 2)
+    # planning seconds per window, by the mode that planned it (median over every window
+    # tried, abandoned ones included; a GPU backend's first window holds its compile)
+    per: dict[str, list[float]] = {}
+    for r in rows:
+        for ch in r.get("chunk_log", []):
+            for m, s in (ch.get("wall_s") or {}).items():
+                per.setdefault(m, []).append(s)
+    a["window_wall_s"] = {m: round(float(np.median(v)), 4) for m, v in sorted(per.items())}
     return a
 
 
