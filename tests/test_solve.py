@@ -221,6 +221,9 @@ def test_rl_and_adaptive_modes_count_every_step(case) -> None:
             assert i == 0 or c.get("backtracked")
             # a cheaper mode that made the window feasible stops the ladder there
             assert c["tried"][-1] == c["mode"] or not c["feasible"]
+            # planning seconds per mode tried, next to its simulator steps
+            assert list(c["wall_s"]) == c["tried"] and min(c["wall_s"].values()) >= 0
+        assert sum(sum(c["wall_s"].values()) for c in res.chunks) <= res.wall_s
         if mode == "rl":
             # envs × window steps per iteration + the mean policy's rollout
             c = res.chunks[0]
