@@ -173,8 +173,11 @@ def test_two_workers_convert_a_batch_into_one_store(tmp_path: Path) -> None:
             time.sleep(2)
         logs = {w: (tmp_path / f"{w}.log").read_text() for w in ("w1", "w2")}
         assert set(states.values()) == {"COMPLETED"}, (states, logs)
-    # each worker submitted exactly one of the two runs
-    ran = {w: [i for i in ids if i in log] for w, log in logs.items()}
+    # each worker ran exactly one of the two runs. Both may try to claim the same run; the
+    # server lets one win, and the loser logs "Aborted submission of flow run '<id>'"
+    ran = {w: [i for i in ids if f"submitting flow run '{i}'" in log
+               and f"Aborted submission of flow run '{i}'" not in log]
+           for w, log in logs.items()}
     assert sorted(len(v) for v in ran.values()) == [1, 1], ran
     for stage in ("ingest", "twin", "retarget", "solve", "render", "commit"):
         assert len([p for p in (store / "artifacts" / stage).iterdir()
