@@ -18,8 +18,9 @@ import time
 from pathlib import Path
 
 TASKS = ("mustard", "drawer", "hammer", "flower")
+# what the solver reads of an episode (load_problem): no video, no depth, no ground truth
 SLIM = ("episode.json", "camera.json", "camera_poses.npy", "hands.npz", "object_poses.npz",
-        "objects", "rgb.mp4")
+        "objects")
 
 
 def prepare_case(root: Path, task: str, seed: int, width: int = 320, height: int = 240,
@@ -55,10 +56,12 @@ def load_case(case: str | Path, cfg=None):
 
 
 def slim_copy(case: Path, dest: Path) -> None:
-    """Copy what the solver needs (no depth, no ground-truth images) to ``dest``."""
+    """Copy what the solver needs (no videos, no depth, no ground-truth images) to
+    ``dest``."""
     dest.mkdir(parents=True, exist_ok=True)
     for sub in ("twin", "retarget"):
-        shutil.copytree(case / sub, dest / sub, dirs_exist_ok=True)
+        shutil.copytree(case / sub, dest / sub, dirs_exist_ok=True,
+                        ignore=shutil.ignore_patterns("*.mp4"))
     for name in SLIM:
         src = case / "episode" / name
         if src.is_dir():

@@ -44,22 +44,9 @@ rm -rf "$tmp/warp/warp/bin/warp-clang.so" "$tmp/warp/warp/examples" "$tmp/warp/w
 (cd "$tmp/warp" && tar cf - . | xz -T0 -9) > "$tmp/warp.tar.xz"
 head -c "$PART" "$tmp/warp.tar.xz" > "$B/c1/warpA"
 tail -c +"$((PART + 1))" "$tmp/warp.tar.xz" > "$B/c2/warpB"
-# the suite (benchmarks/suite.py builds it here first), without videos: the solver reads
-# the twin, the retarget and the episode's poses only
-"$PY" "$root/benchmarks/suite.py" --root "$root/benchmarks/.suite" --seeds 5
-"$PY" - "$root" "$tmp/suite/.devsuite" <<'PYEOF'
-import sys
-from pathlib import Path
-sys.path.insert(0, sys.argv[1])
-from benchmarks.suite import TASKS, slim_copy
-root, dest = Path(sys.argv[1]), Path(sys.argv[2])
-for s in range(5):
-    for t in TASKS:
-        d = dest / f"{t}_{s}"
-        slim_copy(root / "benchmarks/.suite" / f"{t}_{s}", d)
-        for f in (d / "retarget/overlay.mp4", d / "episode/rgb.mp4"):
-            f.unlink(missing_ok=True)
-PYEOF
+# the suite, built here first, and its slim copy: what the solver reads, no videos
+"$PY" "$root/benchmarks/suite.py" --root "$root/benchmarks/.suite" --seeds 5 \
+  --slim "$tmp/suite/.devsuite"
 (cd "$tmp/suite" && tar cf - .devsuite | xz -T0 -6) > "$B/c1/suite.tar.xz"
 for c in c1 c2; do cp "$here"/env.sh "$here"/run_*.sh "$B/$c/"; done
 du -b "$B"/c1/* "$B"/c2/* | sed "s#$B/##"
