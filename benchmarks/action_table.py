@@ -37,7 +37,7 @@ def _solve_case(case: str, modes: list[str], overrides: list[str], threads: int,
                 config: str | None = None) -> list[dict]:
     from engine.config import load_config
     from engine.sim import load_problem, make_backend, make_variants
-    from engine.solve import solve
+    from engine.solve import rollout_batch, solve
 
     cfg = load_config(config, [*overrides, f"solve.threads={threads}"])
     c = Path(case)
@@ -46,7 +46,9 @@ def _solve_case(case: str, modes: list[str], overrides: list[str], threads: int,
     variants = make_variants(pb.scene, dr.rollouts, dr.mass_scale, dr.pair_margin_m,
                              seed=cfg.solve.mpc.seed)
     out = []
-    be = make_backend(pb.scene, cfg.solve.backend, threads, variants)  # one compile per case
+    batch = max(rollout_batch(cfg.solve, m) for m in modes)
+    be = make_backend(pb.scene, cfg.solve.backend, threads, variants,  # one compile per case
+                      batch=batch, gpu_min_batch=cfg.solve.gpu_min_batch)
     for mode in modes:
         t0 = time.perf_counter()
         res = solve(pb, be, cfg.solve, mode=mode)

@@ -96,6 +96,7 @@ sim:                            # the simulated twin (engine/sim, docs/solve.md)
 solve:                          # the solvers (engine/solve, docs/solve.md)
   mode: mpc                     # replay | mpc | rl | adaptive (per chunk: replay, else mpc, else rl)
   backend: auto                 # auto (warp on a GPU with warp-lang, else mjx on a GPU, else cpu) | cpu | mjx | warp
+  gpu_min_batch: 1024           # auto stays on the CPU while the widest rollout batch (MPC samples x DR copies, RL envs) is smaller
   threads: 0                    # CPU backend threads (0 = all cores)
   chunk_steps: 20               # H: control steps per chunk
   window_chunks: 2              # optimisation window: current + next chunk

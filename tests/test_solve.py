@@ -183,6 +183,29 @@ def test_auto_backend_picks_cpu_without_a_gpu(caplog) -> None:
     be.close()
 
 
+def test_auto_keeps_small_solver_batches_on_the_cpu() -> None:
+    """auto on a GPU machine: the solver's default batches (32 MPC samples, 64 RL envs) stay
+    on the CPU, where the host's cores are faster (benchmarks.md); wide ones go to the GPU."""
+    from engine.config import SolveConfig
+    from engine.sim.rollout import choose_auto
+    from engine.solve import rollout_batch
+
+    cfg = SolveConfig()
+    assert rollout_batch(cfg, "mpc") == 32 and rollout_batch(cfg, "rl") == 64
+    assert rollout_batch(cfg, "adaptive") == 64 and rollout_batch(cfg, "replay") == 1
+    wide = SolveConfig.model_validate({"mpc": {"samples": 512},
+                                       "domain_randomization": {"rollouts": 4}})
+    assert rollout_batch(wide, "mpc") == 2048 and rollout_batch(wide, "adaptive") == 2048
+    name, why = choose_auto(gpu=True, warp=True, batch=rollout_batch(cfg, "adaptive"),
+                            gpu_min_batch=cfg.gpu_min_batch)
+    assert name == "cpu" and "batch 64 is below solve.gpu_min_batch=1024" in why
+    assert choose_auto(True, True, rollout_batch(wide, "mpc"))[0] == "warp"
+    assert choose_auto(True, False, 4096)[0] == "mjx"
+    assert choose_auto(True, True, None)[0] == "warp"  # batch unknown: the GPU
+    assert choose_auto(False, True, 65536)[0] == "cpu"  # no GPU: always the CPU
+    assert choose_auto(True, True, 64, gpu_min_batch=1)[0] == "warp"
+
+
 def test_real_transfer_preset_scores_randomised_copies(case) -> None:
     """solve_real.yaml: every sample is rolled out on 8 randomised copies (all counted)."""
     from pathlib import Path

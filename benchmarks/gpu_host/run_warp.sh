@@ -13,6 +13,9 @@ fi
 echo "warm-up $(( $(date +%s) - t0 )) s"
 left=$(( ${BUDGET:-560} - ($(date +%s) - t0) ))
 for m in ${MODES:-rl adaptive}; do
+  # episodes an earlier session measured on a GPU host are not solved again
+  seed=benchmarks/results/gpu_host_${m}_warp.jsonl
+  [ -f $S/${m}_warp.jsonl ] || { [ -f $seed ] && cp $seed $S/${m}_warp.jsonl; }
   timeout $left python3 benchmarks/action_table.py --suite $SUITE --modes $m --jobs ${JOBS:-6} --threads 1 \
     --json $OUT/${m}_warp.json --jsonl $S/${m}_warp.jsonl --resume solve.backend=warp $EXTRA \
     > $OUT/${m}_warp.log 2>&1 &

@@ -276,8 +276,10 @@ class SolveConfig(BaseModel):
     model_config = SECTION_CONFIG
 
     mode: Literal["replay", "mpc", "rl", "adaptive"] = "mpc"
-    # auto: warp on a CUDA GPU with warp-lang, else mjx on a GPU, else cpu (and says so)
+    # auto: warp on a CUDA GPU with warp-lang, else mjx on a GPU, else cpu (and says so);
+    # cpu on a GPU too while the solver's rollout batch is below gpu_min_batch
     backend: Literal["cpu", "mjx", "warp", "auto"] = "auto"
+    gpu_min_batch: Annotated[StrictInt, Field(ge=1)] = 1024
     threads: Annotated[StrictInt, Field(ge=0, le=512)] = 0  # CPU backend; 0 = all cores
     chunk_steps: Annotated[StrictInt, Field(ge=1, le=1000)] = 20
     window_chunks: Annotated[StrictInt, Field(ge=1, le=8)] = 2

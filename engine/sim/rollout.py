@@ -333,26 +333,57 @@ def gpu_available() -> bool:
         return False
 
 
-def resolve_backend(name: str) -> tuple[str, str]:
-    """``name`` or, for ``auto``, the fastest backend this machine can run, and why:
-    ``warp`` on a CUDA GPU with ``warp-lang`` installed, else ``mjx`` on a GPU, else
-    ``cpu``."""
-    if name != "auto":
-        return name, f"rollout backend {name} (configured)"
-    if not gpu_available():
+# Below this rollout batch a GPU runs the solver slower than the CPU cores beside it: MuJoCo
+# Warp is launch-latency bound, and processes sharing one GPU are time-sliced. Measured on
+# one H100 host (benchmarks.md, "Rollout throughput"): warp / 16 CPU threads 0.95x at batch
+# 256, 3.2x at 1024, 6.0x at 4096; the solver at its defaults (32 MPC samples, 64 RL envs)
+# got ~35 k physics steps/s from the whole GPU against ~225 k from the host's 16 cores.
+GPU_MIN_BATCH = 1024
+
+
+def choose_auto(gpu: bool, warp: bool, batch: int | None = None,
+                gpu_min_batch: int = GPU_MIN_BATCH) -> tuple[str, str]:
+    """What ``auto`` resolves to on a machine with (``gpu``) a CUDA GPU JAX sees and
+    (``warp``) ``warp-lang``, for a caller whose widest rollout batch is ``batch``
+    (None: unknown, e.g. a throughput benchmark), and why."""
+    if not gpu:
         return "cpu", "rollout backend auto -> cpu: JAX sees no GPU on this machine"
-    try:
-        import warp  # noqa: F401
-    except ImportError:
+    if batch is not None and batch < gpu_min_batch:
+        return "cpu", (f"rollout backend auto -> cpu: a GPU is here, but the solver's rollout "
+                       f"batch {batch} is below solve.gpu_min_batch={gpu_min_batch}, where "
+                       f"the host's CPU cores are faster (docs/benchmarks.md)")
+    if not warp:
         return "mjx", "rollout backend auto -> mjx: GPU found, warp-lang not installed"
     return "warp", "rollout backend auto -> warp: GPU and warp-lang found"
 
 
+def resolve_backend(name: str, batch: int | None = None,
+                    gpu_min_batch: int = GPU_MIN_BATCH) -> tuple[str, str]:
+    """``name`` or, for ``auto``, the fastest backend this machine can run for rollouts
+    of ``batch`` samples, and why: ``warp`` on a CUDA GPU with ``warp-lang`` installed, else
+    ``mjx`` on a GPU, else ``cpu`` — and ``cpu`` on a GPU too when ``batch`` is below
+    ``gpu_min_batch`` (:func:`choose_auto`)."""
+    if name != "auto":
+        return name, f"rollout backend {name} (configured)"
+    gpu = gpu_available()
+    warp = False
+    if gpu:
+        try:
+            import warp  # noqa: F401
+            warp = True
+        except ImportError:
+            pass
+    return choose_auto(gpu, warp, batch, gpu_min_batch)
+
+
 def make_backend(scene: SimScene, name: str = "cpu", threads: int = 0,
-                 variants: list[mujoco.MjModel] | None = None) -> RolloutBackend:
-    """The backend called ``name`` (``cpu`` | ``mjx`` | ``warp`` | ``auto``) for ``scene``."""
+                 variants: list[mujoco.MjModel] | None = None, batch: int | None = None,
+                 gpu_min_batch: int = GPU_MIN_BATCH) -> RolloutBackend:
+    """The backend called ``name`` (``cpu`` | ``mjx`` | ``warp`` | ``auto``) for ``scene``;
+    ``batch`` (the caller's widest rollout batch) lets ``auto`` keep small batches on the
+    CPU (:func:`choose_auto`)."""
     auto = name == "auto"
-    name, why = resolve_backend(name)
+    name, why = resolve_backend(name, batch, gpu_min_batch)
     if auto and name == "warp" and variants is not None and len(variants) > 1:
         name, why = "mjx", why.replace("-> warp", "-> mjx") + " (warp runs one model variant)"
     if name != "cpu" or auto:

@@ -24,7 +24,7 @@ from engine.config import EngineConfig
 from engine.sim.problem import Problem, load_problem
 from engine.sim.rollout import make_backend, make_variants
 
-from .solver import Progress, SolveResult, solve
+from .solver import Progress, SolveResult, rollout_batch, solve
 
 NPZ_NAME, JSON_NAME, PREVIEW_NAME = "solve.npz", "solve.json", "preview.mp4"
 
@@ -117,7 +117,8 @@ def run_solve(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: str |
     dr = cfg.solve.domain_randomization
     variants = make_variants(problem.scene, dr.rollouts, dr.mass_scale, dr.pair_margin_m,
                              seed=cfg.solve.mpc.seed)
-    backend = make_backend(problem.scene, cfg.solve.backend, cfg.solve.threads, variants)
+    backend = make_backend(problem.scene, cfg.solve.backend, cfg.solve.threads, variants,
+                           batch=rollout_batch(cfg.solve, mode), gpu_min_batch=cfg.solve.gpu_min_batch)
     try:
         res = solve(problem, backend, cfg.solve, progress, mode=mode, checkpoint=checkpoint)
     finally:

@@ -426,6 +426,16 @@ def solve_adaptive(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     return solve_chunked(problem, backend, cfg, progress, "adaptive", checkpoint)
 
 
+def rollout_batch(cfg: SolveConfig, mode: str | None = None) -> int:
+    """The widest rollout batch ``mode`` (default ``cfg.mode``) asks the backend for: Replay
+    rolls one nominal per DR copy, MPC ``samples`` × copies, RL ``envs``; adaptive may call
+    all three. ``solve.backend=auto`` uses it to keep small batches off the GPU."""
+    n_dr = max(1, cfg.domain_randomization.rollouts)
+    per = {"replay": n_dr, "mpc": cfg.mpc.samples * n_dr, "rl": cfg.rl.envs}
+    mode = mode or cfg.mode
+    return max(per.values()) if mode == "adaptive" else per.get(mode, max(per.values()))
+
+
 SOLVERS = {"replay": solve_replay, "mpc": solve_mpc, "rl": solve_rl,
            "adaptive": solve_adaptive}
 
