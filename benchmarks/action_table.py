@@ -54,7 +54,7 @@ def _solve_case(case: str, modes: list[str], overrides: list[str], threads: int,
         res = solve(pb, be, cfg.solve, mode=mode)
         m = res.metrics.as_dict()
         m.update(case=c.name, task=pb.task, mode=mode, wall_s=time.perf_counter() - t0,
-                 chunks=len(res.chunks), chunk_log=_chunk_log(res))
+                 chunks=len(res.chunks), backtracks=res.backtracks, chunk_log=_chunk_log(res))
         out.append(m)
     if hasattr(be, "close"):
         be.close()
@@ -76,7 +76,8 @@ def _chunk_log(res) -> list[dict]:
         out.append(dict(start=ch["start"], mode=ch["mode"], tried=ch.get("tried", [ch["mode"]]),
                         feasible=ch.get("feasible", True), sim_steps=int(sim),
                         wall_s=ch.get("wall_s", {}),
-                        reward_sum=round(r, 4)))
+                        reward_sum=round(r, 4),
+                        **{k: ch[k] for k in ("backtracked", "retry") if k in ch}))
     return out
 
 

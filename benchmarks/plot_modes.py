@@ -3,7 +3,8 @@ OpenCV (no plotting library needed):
 
 * ``OUT/mode_timeline.png`` — per episode of ``--mode`` (default adaptive), one cell per
   committed chunk coloured by the mode that solved it (like the paper's mode-switching
-  figure); a crossed cell is a chunk no mode made feasible (the episode ends there).
+  figure); a crossed cell is a chunk committed without a feasible window (no mode made
+  both chunks feasible; the episode ends there if it fails within the committed chunk).
 * ``OUT/reward_vs_sim_steps.png`` — per episode, the evaluation reward Σ (C − e_t) so far
   against the simulator steps spent so far (log axis), ``--mode`` against ``--versus``
   (default pure RL), one polyline per episode.
@@ -35,7 +36,7 @@ def _rows(path: Path) -> list[dict]:
     return [json.loads(s) for s in path.read_text().splitlines() if s.strip()]
 
 
-def timeline(rows: list[dict], mode: str, out: Path, cell: int = 22) -> Path:
+def timeline(rows: list[dict], mode: str, out: Path, cell: int = 22, suffix: str = "") -> Path:
     eps = sorted((r for r in rows if r["mode"] == mode), key=lambda r: r["case"])
     if not eps:
         raise SystemExit(f"no {mode!r} rows in the input")
@@ -59,13 +60,13 @@ def timeline(rows: list[dict], mode: str, out: Path, cell: int = 22) -> Path:
             if not ch["feasible"]:
                 cv2.line(img, (x0 + 3, y + 3), (x0 + cell - 4, y + cell - 4), BLACK, 2)
                 cv2.line(img, (x0 + 3, y + cell - 4), (x0 + cell - 4, y + 3), BLACK, 2)
-    path = out / "mode_timeline.png"
+    path = out / f"mode_timeline{suffix}.png"
     cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     return path
 
 
 def reward_vs_steps(rows: list[dict], modes: tuple[str, str], out: Path,
-                    size: tuple[int, int] = (720, 440)) -> Path:
+                    size: tuple[int, int] = (720, 440), suffix: str = "") -> Path:
     W, H = size
     L, R, T, B = 70, 20, 40, 50
     series = {m: [r for r in rows if r["mode"] == m] for m in modes}
@@ -105,7 +106,7 @@ def reward_vs_steps(rows: list[dict], modes: tuple[str, str], out: Path,
     for i, m in enumerate(modes):
         cv2.line(img, (L + 12, T + 18 + 18 * i), (L + 42, T + 18 + 18 * i), cols[m], 2)
         put_label(img, m, (L + 50, T + 22 + 18 * i), BLACK, 0.45, shadow=False)
-    path = out / "reward_vs_sim_steps.png"
+    path = out / f"reward_vs_sim_steps{suffix}.png"
     cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     return path
 
@@ -116,11 +117,15 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--mode", default="adaptive")
     ap.add_argument("--versus", default="rl")
+    ap.add_argument("--suffix", default="", help="appended to the file names, e.g. _retries3")
     a = ap.parse_args(argv)
     rows = _rows(a.jsonl)
     a.out.mkdir(parents=True, exist_ok=True)
-    print(timeline(rows, a.mode, a.out))
-    print(reward_vs_steps(rows, (a.mode, a.versus), a.out))
+    print(timeline(rows, a.mode, a.out, suffix=a.suffix))
+    if any(r["mode"] == a.versus for r in rows):
+        print(reward_vs_steps(rows, (a.mode, a.versus), a.out, suffix=a.suffix))
+    else:
+        print(f"no {a.versus!r} rows: reward_vs_sim_steps not drawn")
     return 0
 
 

@@ -363,6 +363,47 @@ def test_adaptive_backtracks_one_chunk_up_the_ladder(case, monkeypatch) -> None:
     be.close()
 
 
+def test_adaptive_retries_a_chunk_already_at_rl_with_new_draws(case, monkeypatch) -> None:
+    """solve.retries: when the failing chunk's predecessor was committed at RL already (no
+    mode left up the ladder), it is redone with new random draws (MPC, then RL) — here the
+    second chunk is reachable only from a second RL plan of the first. With retries=0 the
+    episode ends at the second chunk, as before."""
+    from engine.solve import solver as S
+
+    for retries in (0, 1):
+        cfg = _cfg(f"solve.retries={retries}")
+        pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
+                          cfg, max_steps=STEPS)
+        be = CPURollout(pb.scene, threads=1)
+        calls, rng_at, rl_first = [], [], []
+
+        def fake(mode):
+            def plan(ctx, win):
+                p = S.plan_replay(ctx, win)
+                calls.append((mode, win.k0))
+                rng_at.append(float(ctx.rng.random()))  # the draws a planner would see
+                if win.k0 == 0:
+                    ok = mode == "rl"
+                    if ok:
+                        rl_first.append(1)
+                else:
+                    ok = mode == "replay" and len(rl_first) >= 2
+                p.mode, p.feasible, p.tau = mode, ok, (win.w if ok else 5)
+                return p
+            return plan
+        monkeypatch.setattr(S, "PLANNERS", {m: fake(m) for m in ("replay", "mpc", "rl")})
+        res = S.solve(pb, be, cfg.solve, mode="adaptive")
+        first = [("replay", 0), ("mpc", 0), ("rl", 0), ("replay", 20), ("mpc", 20), ("rl", 20)]
+        if retries == 0:
+            assert calls == first and res.metrics.tau < STEPS and res.backtracks == 0
+        else:
+            assert calls == first + [("mpc", 0), ("rl", 0), ("replay", 20)]
+            assert rng_at[6] != rng_at[1]  # the retried MPC draws new samples
+            assert res.chunks[0]["retry"] == 1 and res.chunks[0]["tried"] == ["mpc", "rl"]
+            assert res.backtracks == 1 and res.metrics.tau == STEPS
+        be.close()
+
+
 def test_rl_agent_state_round_trips() -> None:
     """What a chunk checkpoint stores of the RL agent restores the same policy and key."""
     import pickle

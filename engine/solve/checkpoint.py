@@ -108,12 +108,13 @@ def _pack(st: dict, prefix: str, arrays: dict) -> dict:
             arrays[f"{prefix}out_{k}"] = np.concatenate(st["out"][k])
     return dict(k0=st["k0"], sim=st["sim"], tau_fail=st["tau_fail"], chunks=st["chunks"],
                 ladder_from=st.get("ladder_from", 0), backtracks=st.get("backtracks", 0),
-                has_out=bool(n))
+                retries=st.get("retries", 0), has_out=bool(n))
 
 
 def _unpack(meta: dict, prefix: str, z) -> dict:
     out = {k: ([z[f"{prefix}out_{k}"].copy()] if meta["has_out"] else []) for k in _OUT}
     return dict(k0=int(meta["k0"]), sim=int(meta["sim"]), tau_fail=meta["tau_fail"],
                 chunks=meta["chunks"], ladder_from=int(meta["ladder_from"]),
-                backtracks=int(meta["backtracks"]), state=z[prefix + "state"].copy(),
+                backtracks=int(meta["backtracks"]), retries=int(meta.get("retries", 0)),
+                state=z[prefix + "state"].copy(),
                 prev=z[prefix + "prev"].copy(), nominal=z[prefix + "nominal"].copy(), out=out)

@@ -104,6 +104,11 @@ class ResidualPPO:
     def from_state(cls, st: dict) -> "ResidualPPO":
         return cls(st["obs_size"], st["act_size"], RLConfig(**st["cfg"]), st)
 
+    def reseed(self, salt: int) -> None:
+        """A new PRNG stream (folded with ``salt``): a retried window draws new samples."""
+        import jax
+        self.key = jax.random.fold_in(self.key, int(salt))
+
     # ---------------------------------------------------------------- acting
     def _split(self):
         import jax

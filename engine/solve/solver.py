@@ -58,7 +58,7 @@ class SolveResult:
     chunks: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
     resumed_at: int | None = None  # control step a checkpointed solve resumed from
-    backtracks: int = 0  # adaptive: chunks solved again one mode up (solve_chunked)
+    backtracks: int = 0  # adaptive: chunks solved again (one mode up, or by a retry; solve_chunked)
 
     def summary(self) -> dict:
         d = self.metrics.as_dict()
@@ -277,7 +277,8 @@ def _copy_state(st: dict) -> dict:
                 nominal=st["nominal"].copy(), sim=st["sim"], tau_fail=st["tau_fail"],
                 chunks=[dict(c) for c in st["chunks"]],
                 out={k: list(v) for k, v in st["out"].items()},
-                ladder_from=st.get("ladder_from", 0), backtracks=st.get("backtracks", 0))
+                ladder_from=st.get("ladder_from", 0), backtracks=st.get("backtracks", 0),
+                retries=st.get("retries", 0))
 
 
 def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
@@ -293,8 +294,12 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     the search back one chunk — the previous chunk is solved again from its start state,
     beginning with the next mode up the ladder from the one it committed (a Replay commit
     that was feasible but left no margin is redone with MPC, then RL) — as a tree search
-    over per-chunk modes, one level deep. Otherwise an infeasible chunk ends the episode at
-    its termination step. Every step simulated, abandoned branches included, counts.
+    over per-chunk modes, one level deep. When the previous chunk was already committed at
+    the top of the ladder, up to ``cfg.retries`` times per episode it is solved again with
+    new random draws (MPC, then RL): contact-rich windows are chaotic, and another sample
+    of the same search often lands where the next chunk is feasible. Otherwise an
+    infeasible chunk ends the episode at its termination step. Every step simulated,
+    abandoned branches included, counts.
 
     With ``checkpoint`` (a directory), the solve is saved after every committed chunk and
     resumed from there (engine/solve/checkpoint.py)."""
@@ -308,7 +313,8 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     can_backtrack = cfg.backtrack and len(ladder) > 1
     ctx = _Ctx(problem, backend, cfg, np.random.default_rng(cfg.mpc.seed))
     st = dict(k0=0, state=sc.initial_state(), prev=ref.ctrl[0], nominal=ctx.U_ref.copy(),
-              sim=0, tau_fail=None, chunks=[], ladder_from=0, backtracks=0, snap=None,
+              sim=0, tau_fail=None, chunks=[], ladder_from=0, backtracks=0, retries=0,
+              snap=None,
               out={k: [] for k in ("ctrl", "q", "p", "quat", "e", "c")})
     ck = ChunkCheckpoint(checkpoint, problem, cfg, mode) if checkpoint else None
     if ck is not None:
@@ -347,17 +353,24 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
             if plan.feasible and (idx == len(ladder) - 1 or _suffices(ctx, win, plan)):
                 break
         snap = st.get("snap")
-        if (not best.feasible and can_backtrack and snap is not None
-                and snap["level"] + 1 < len(ladder)):
-            # back one chunk: redo it from its start, one mode up the ladder
-            sim, nb = st["sim"], st["backtracks"] + 1
+        up = snap is not None and snap["level"] + 1 < len(ladder)
+        retry = (snap is not None and not up and st.get("retries", 0) < cfg.retries)
+        if not best.feasible and can_backtrack and (up or retry):
+            # back one chunk: redo it from its start, one mode up the ladder; when it was
+            # already solved at the top, redo it with new random draws (MPC, then RL)
+            sim, nb, nr = st["sim"], st["backtracks"] + 1, st.get("retries", 0) + int(retry)
             st.clear()
             st.update(_copy_state(snap["st"]), snap=None)
-            st.update(sim=sim, backtracks=nb, ladder_from=snap["level"] + 1)
-            ctx.rng.bit_generator.state = snap["rng"]
+            st.update(sim=sim, backtracks=nb, retries=nr,
+                      ladder_from=snap["level"] + 1 if up else min(1, len(ladder) - 1),
+                      redo="up" if up else "retry")
+            if up:
+                ctx.rng.bit_generator.state = snap["rng"]
             if snap["agent"] is not None:
                 from .rl import ResidualPPO
                 ctx.rl_agent = ResidualPPO.from_state(snap["agent"])
+            if retry and ctx.rl_agent is not None:
+                ctx.rl_agent.reseed(nr)
             continue
         tr = best.traj
         out = st["out"]
@@ -372,6 +385,9 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
                    sim_steps=spent, wall_s=walls, **best.info)
         if first:
             rec["backtracked"] = True
+            if st.get("redo") == "retry":
+                rec["retry"] = st["retries"]
+        st.pop("redo", None)
         st["chunks"].append(rec)
         st["nominal"][k0:k0 + w] = best.ctrl
         if best.tau < h:
