@@ -334,10 +334,10 @@ def gpu_available() -> bool:
 
 
 # Below this rollout batch a GPU runs the solver slower than the CPU cores beside it: MuJoCo
-# Warp is launch-latency bound, and processes sharing one GPU are time-sliced. Measured on
-# one H100 host (benchmarks.md, "Rollout throughput"): warp / 16 CPU threads 0.95x at batch
-# 256, 3.2x at 1024, 6.0x at 4096; the solver at its defaults (32 MPC samples, 64 RL envs)
-# got ~35 k physics steps/s from the whole GPU against ~225 k from the host's 16 cores.
+# Warp is launch-latency bound, and processes sharing one GPU are time-sliced. Measured
+# (docs/benchmarks.md): on an H100 host, warp / its 16 CPU threads 0.95x at batch 256, 3.2x
+# at 1024, 6.0x at 4096; on an H200 host, the solver at its defaults (32 MPC samples, 64 RL
+# envs) got ~36 k physics steps/s from the whole GPU against ~225 k from its 16 cores.
 GPU_MIN_BATCH = 1024
 
 

@@ -118,7 +118,8 @@ def run_solve(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: str |
     variants = make_variants(problem.scene, dr.rollouts, dr.mass_scale, dr.pair_margin_m,
                              seed=cfg.solve.mpc.seed)
     backend = make_backend(problem.scene, cfg.solve.backend, cfg.solve.threads, variants,
-                           batch=rollout_batch(cfg.solve, mode), gpu_min_batch=cfg.solve.gpu_min_batch)
+                           batch=rollout_batch(cfg.solve, mode),
+                           gpu_min_batch=cfg.solve.gpu_min_batch)
     try:
         res = solve(problem, backend, cfg.solve, progress, mode=mode, checkpoint=checkpoint)
     finally:
