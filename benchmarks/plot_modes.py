@@ -70,8 +70,16 @@ def reward_vs_steps(rows: list[dict], modes: tuple[str, str], out: Path,
     W, H = size
     L, R, T, B = 70, 20, 40, 50
     series = {m: [r for r in rows if r["mode"] == m] for m in modes}
-    pts = [(c["sim_steps"], c["reward_sum"]) for m in modes for r in series[m]
-           for c in r["chunk_log"]]
+
+    def curve(r: dict) -> list[tuple[float, float]]:
+        # per committed chunk; the episode's last point at its total simulator steps (the
+        # abandoned branches of backtracking included: older rows' chunk_log counts
+        # committed chunks only)
+        c = [(ch["sim_steps"], ch["reward_sum"]) for ch in r["chunk_log"]]
+        if c and r.get("sim_steps", 0) > c[-1][0]:
+            c.append((r["sim_steps"], c[-1][1]))
+        return c
+    pts = [p for m in modes for r in series[m] for p in curve(r)]
     if not pts:
         raise SystemExit(f"no rows for {modes}")
     xs = np.log10(np.maximum([p[0] for p in pts], 1))
@@ -100,7 +108,7 @@ def reward_vs_steps(rows: list[dict], modes: tuple[str, str], out: Path,
     cols = {modes[0]: (40, 90, 220), modes[1]: (220, 60, 60)}
     for m in modes:
         for r in series[m]:
-            poly = [px(c["sim_steps"], c["reward_sum"]) for c in r["chunk_log"]]
+            poly = [px(x, y) for x, y in curve(r)]
             cv2.polylines(img, [np.array(poly, np.int32)], False, cols[m], 1, cv2.LINE_AA)
             cv2.circle(img, poly[-1], 3, cols[m], -1)
     for i, m in enumerate(modes):

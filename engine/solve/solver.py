@@ -382,7 +382,7 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
         out["c"].append((tr.thumb_contact & tr.other_contact).any(-1)[0, :h])
         rec = dict(start=k0, steps=h, window=w, mode=best.mode, feasible=best.feasible,
                    score=round(best.total, 4), tau=best.tau, tried=tried,
-                   sim_steps=spent, wall_s=walls, **best.info)
+                   sim_steps=spent, sim_total=st["sim"], wall_s=walls, **best.info)
         if first:
             rec["backtracked"] = True
             if st.get("redo") == "retry":
