@@ -67,11 +67,9 @@ def _chunk_log(res) -> list[dict]:
     so far (for the timeline / cost plots)."""
     C = res.metrics.c
     e = np.nan_to_num(res.e, nan=np.inf)
-    out, sim, k = [], 0, 0
+    out, k = [], 0
     for ch in res.chunks:
-        spent = ch.get("sim_steps")
-        sim += sum(spent.values()) if isinstance(spent, dict) else ch["steps"]
-        sim = max(sim, ch.get("sim_total", 0))  # abandoned branches included
+        sim = ch["sim_total"]  # abandoned branches included
         k = ch["start"] + ch["steps"]
         r = float(np.sum(np.where(e[:min(k, res.metrics.tau)] <= C,
                                   C - e[:min(k, res.metrics.tau)], 0.0)))

@@ -17,9 +17,9 @@ window — with one decision per step the per-step Gaussian noise averages out t
 position servos. Episodes are the window itself: ``rl.envs`` rollouts from the
 chunk's start state (DR copy ``i % n_dr`` for env i), stepped one decision (its
 ``action_repeat`` control steps) per rollout-backend call — so the same code trains on
-the CPU backend (``mujoco.rollout``) and on MJX. The step reward is the objective's (C − e_t plus the
-contact bonus while alive); a step with e_t > C terminates the episode; steps after it
-are masked (truncation) but still simulated and counted in the Cost.
+the CPU backend (``mujoco.rollout``) and on MJX. The step reward is the objective's
+(C − e_t plus the contact bonus while alive); a step with e_t > C terminates the episode;
+steps after it are masked (truncation) but still simulated and counted in the Cost.
 
 The window's plan is the best window seen — every sampled episode and the deterministic
 (mean) policy's rollout — by (feasible, τ, score). The agent (parameters, normaliser,

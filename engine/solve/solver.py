@@ -116,7 +116,8 @@ def solve_replay(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     grip = (traj.thumb_contact & traj.other_contact).any(-1)[0]
     return SolveResult("replay", u, traj.qpos[0], traj.obj_pos[0], traj.obj_quat[0], e[0],
                        grip, m, [dict(start=0, steps=int(u.shape[0]), mode="replay",
-                                      tau=m.tau)], time.perf_counter() - t0)
+                                      tau=m.tau, sim_total=int(u.shape[0]))],
+                       time.perf_counter() - t0)
 
 
 def _dr_initial_states(problem: Problem, state0: np.ndarray, n_dr: int, xy: tuple,
@@ -354,11 +355,11 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
                 break
         snap = st.get("snap")
         up = snap is not None and snap["level"] + 1 < len(ladder)
-        retry = (snap is not None and not up and st.get("retries", 0) < cfg.retries)
+        retry = snap is not None and not up and st["retries"] < cfg.retries
         if not best.feasible and can_backtrack and (up or retry):
             # back one chunk: redo it from its start, one mode up the ladder; when it was
             # already solved at the top, redo it with new random draws (MPC, then RL)
-            sim, nb, nr = st["sim"], st["backtracks"] + 1, st.get("retries", 0) + int(retry)
+            sim, nb, nr = st["sim"], st["backtracks"] + 1, st["retries"] + int(retry)
             st.clear()
             st.update(_copy_state(snap["st"]), snap=None)
             st.update(sim=sim, backtracks=nb, retries=nr,
