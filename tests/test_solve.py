@@ -404,6 +404,60 @@ def test_adaptive_retries_a_chunk_already_at_rl_with_new_draws(case, monkeypatch
         be.close()
 
 
+def test_one_mode_mpc_retries_the_previous_chunk_with_new_draws(case, monkeypatch) -> None:
+    """solve.retries for one-mode MPC (RL takes the same path): a chunk that would end the
+    episode redoes the previous chunk with the same mode and new random draws, here making
+    the second chunk reachable. With retries=0, the paper's one-pass MPC, the episode ends
+    there; a window infeasible only past its first chunk commits, retries or not."""
+    from engine.solve import solver as S
+
+    for retries in (0, 2):
+        cfg = _cfg(f"solve.retries={retries}")
+        pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
+                          cfg, max_steps=STEPS)
+        be = CPURollout(pb.scene, threads=1)
+        calls, draws, first_plans = [], [], []
+
+        def plan(ctx, win):
+            p = S.plan_replay(ctx, win)
+            calls.append(win.k0)
+            draws.append(float(ctx.rng.random()))
+            if win.k0 == 0:
+                first_plans.append(1)
+                ok = True
+            else:  # the second chunk follows only the third plan of the first
+                ok = len(first_plans) >= 3
+            p.mode, p.feasible, p.tau = "mpc", ok, (win.w if ok else 5)
+            return p
+        monkeypatch.setattr(S, "PLANNERS", {"mpc": plan})
+        res = S.solve(pb, be, cfg.solve, mode="mpc")
+        if retries == 0:
+            assert calls == [0, 20] and res.metrics.tau < STEPS and res.backtracks == 0
+        else:
+            assert calls == [0, 20, 0, 20, 0, 20]
+            assert len(set(draws[::2])) == 3  # each redo of chunk 0 draws new samples
+            assert res.chunks[0]["retry"] == 2 and res.chunks[0]["tried"] == ["mpc"]
+            assert res.backtracks == 2 and res.metrics.tau == STEPS
+            assert res.metrics.sim_steps == 3 * 40 + 3 * 20  # windows of 40 and 20 steps
+        be.close()
+    # a window infeasible only past its first chunk commits that chunk, as without retries
+    cfg = _cfg("solve.retries=2")
+    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
+                      cfg, max_steps=60)
+    be, calls = CPURollout(pb.scene, threads=1), []
+
+    def late(ctx, win):
+        p = S.plan_replay(ctx, win)
+        calls.append(win.k0)
+        ok = win.k0 != 20
+        p.mode, p.feasible, p.tau = "mpc", ok, (win.w if ok else 25)
+        return p
+    monkeypatch.setattr(S, "PLANNERS", {"mpc": late})
+    res = S.solve(pb, be, cfg.solve, mode="mpc")
+    assert calls == [0, 20, 40] and res.backtracks == 0 and res.metrics.tau == 60
+    be.close()
+
+
 def test_rl_agent_state_round_trips() -> None:
     """What a chunk checkpoint stores of the RL agent restores the same policy and key."""
     import pickle

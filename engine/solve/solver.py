@@ -295,12 +295,14 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     the search back one chunk — the previous chunk is solved again from its start state,
     beginning with the next mode up the ladder from the one it committed (a Replay commit
     that was feasible but left no margin is redone with MPC, then RL) — as a tree search
-    over per-chunk modes, one level deep. When the previous chunk was already committed at
-    the top of the ladder, up to ``cfg.retries`` times per episode it is solved again with
-    new random draws (MPC, then RL): contact-rich windows are chaotic, and another sample
-    of the same search often lands where the next chunk is feasible. Otherwise an
-    infeasible chunk ends the episode at its termination step. Every step simulated,
-    abandoned branches included, counts.
+    over per-chunk modes, one level deep.
+
+    Retries (``cfg.retries`` per episode): when the previous chunk was already committed
+    at the top of the ladder — always, for one-mode MPC / RL — it is solved again with new
+    random draws (adaptive: MPC, then RL; MPC / RL: the same mode): contact-rich windows
+    are chaotic, and another sample of the same search often lands where the next chunk
+    is feasible. Otherwise an infeasible chunk ends the episode at its termination step.
+    Every step simulated, abandoned branches included, counts.
 
     With ``checkpoint`` (a directory), the solve is saved after every committed chunk and
     resumed from there (engine/solve/checkpoint.py)."""
@@ -312,6 +314,11 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     H, W = cfg.chunk_steps, cfg.chunk_steps * cfg.window_chunks
     ladder = MODE_LADDER[mode]
     can_backtrack = cfg.backtrack and len(ladder) > 1
+    # retries redo the previous chunk with new draws: for adaptive, once its ladder is
+    # used up (it needs backtracking); for one-mode MPC / RL, the only way back; Replay
+    # is deterministic, so there is nothing to redraw
+    can_retry = cfg.retries > 0 and (can_backtrack or ladder in (("mpc",), ("rl",)))
+    keep_snap = can_backtrack or can_retry
     ctx = _Ctx(problem, backend, cfg, np.random.default_rng(cfg.mpc.seed))
     st = dict(k0=0, state=sc.initial_state(), prev=ref.ctrl[0], nominal=ctx.U_ref.copy(),
               sim=0, tau_fail=None, chunks=[], ladder_from=0, backtracks=0, retries=0,
@@ -324,10 +331,10 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     while st["k0"] < T and st["tau_fail"] is None:
         k0 = st["k0"]
         w, h = min(W, T - k0), min(H, T - k0)
-        # the backtracking snapshot (adaptive only: one-mode ladders never go back)
+        # the snapshot a backtrack or retry goes back to (Replay never goes back)
         before = dict(st=_copy_state(st), rng=ctx.rng.bit_generator.state,
                       agent=ctx.rl_agent.state() if ctx.rl_agent is not None else None
-                      ) if can_backtrack else None
+                      ) if keep_snap else None
         # workspace offsets move the objects' start only (the first chunk): later chunks
         # start from the executed state, where an object may be in the hand
         xy = cfg.domain_randomization.workspace_xy_m if k0 == 0 else (0.0, 0.0)
@@ -354,9 +361,13 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
             if plan.feasible and (idx == len(ladder) - 1 or _suffices(ctx, win, plan)):
                 break
         snap = st.get("snap")
-        up = snap is not None and snap["level"] + 1 < len(ladder)
-        retry = snap is not None and not up and st["retries"] < cfg.retries
-        if not best.feasible and can_backtrack and (up or retry):
+        up = can_backtrack and snap is not None and snap["level"] + 1 < len(ladder)
+        # one-mode MPC / RL retry only where the episode would end (the chunk itself
+        # terminates): a window infeasible past its first chunk still commits, as without
+        # retries, so retries never change an episode that would succeed
+        retry = can_retry and snap is not None and not up and st["retries"] < cfg.retries \
+            and (can_backtrack or best.tau < h)
+        if not best.feasible and (up or retry):
             # back one chunk: redo it from its start, one mode up the ladder; when it was
             # already solved at the top, redo it with new random draws (MPC, then RL)
             sim, nb, nr = st["sim"], st["backtracks"] + 1, st["retries"] + int(retry)
@@ -384,7 +395,7 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
         rec = dict(start=k0, steps=h, window=w, mode=best.mode, feasible=best.feasible,
                    score=round(best.total, 4), tau=best.tau, tried=tried,
                    sim_steps=spent, sim_total=st["sim"], wall_s=walls, **best.info)
-        if first:
+        if st.get("redo"):  # this chunk is a redo (one-mode retries start at level 0)
             rec["backtracked"] = True
             if st.get("redo") == "retry":
                 rec["retry"] = st["retries"]
@@ -398,7 +409,7 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
             st["prev"] = best.ctrl[h - 1]
         st["k0"] = k0 + h
         st["ladder_from"] = 0
-        st["snap"] = dict(before, level=level) if can_backtrack else None
+        st["snap"] = dict(before, level=level) if keep_snap else None
         if progress:
             progress(k0 + h, T, best.mode)
         if ck is not None:
