@@ -405,10 +405,10 @@ def test_adaptive_retries_a_chunk_already_at_rl_with_new_draws(case, monkeypatch
 
 
 def test_one_mode_mpc_retries_the_previous_chunk_with_new_draws(case, monkeypatch) -> None:
-    """solve.retries for one-mode MPC (RL takes the same path): a chunk that would end the
-    episode redoes the previous chunk with the same mode and new random draws, here making
-    the second chunk reachable. With retries=0, the paper's one-pass MPC, the episode ends
-    there; a window infeasible only past its first chunk commits, retries or not."""
+    """solve.retries for one-mode MPC: a chunk that would end the episode redoes the
+    previous chunk with the same mode and new random draws, here making the second chunk
+    reachable. With retries=0, the paper's one-pass MPC, the episode ends there; a window
+    infeasible only past its first chunk commits, retries or not; pure RL never retries."""
     from engine.solve import solver as S
 
     for retries in (0, 2):
@@ -455,6 +455,17 @@ def test_one_mode_mpc_retries_the_previous_chunk_with_new_draws(case, monkeypatc
     monkeypatch.setattr(S, "PLANNERS", {"mpc": late})
     res = S.solve(pb, be, cfg.solve, mode="mpc")
     assert calls == [0, 20, 40] and res.backtracks == 0 and res.metrics.tau == 60
+    calls.clear()
+
+    def fails_second(ctx, win):
+        p = S.plan_replay(ctx, win)
+        calls.append(win.k0)
+        ok = win.k0 == 0
+        p.mode, p.feasible, p.tau = "rl", ok, (win.w if ok else 5)
+        return p
+    monkeypatch.setattr(S, "PLANNERS", {"rl": fails_second})
+    res = S.solve(pb, be, cfg.solve, mode="rl")
+    assert calls == [0, 20] and res.backtracks == 0 and res.metrics.tau < 60
     be.close()
 
 
