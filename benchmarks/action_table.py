@@ -137,6 +137,7 @@ def main(argv=None) -> int:
                     if r["case"] in names and r["mode"] in modes]
             print(f"resuming: {len(rows)} episodes from {a.jsonl}", flush=True)
     done = {(r["case"], r["mode"]) for r in rows}
+    n_resumed = len(rows)
     todo = [(c, [m for m in modes if (Path(c).name, m) not in done]) for c in cases]
     with ProcessPoolExecutor(a.jobs) as ex:
         futs = {ex.submit(_solve_case, c, ms, a.overrides, threads, a.config): c
@@ -162,6 +163,7 @@ def main(argv=None) -> int:
                                f"{os.cpu_count()} cores", python=platform.python_version(),
                        jobs=a.jobs, threads_per_job=threads, config=a.config, overrides=a.overrides,
                        total_wall_s=round(time.perf_counter() - t0, 1),
+                       resumed_episodes=n_resumed,  # rows read from --jsonl, not solved now
                        date=time.strftime("%Y-%m-%d %H:%M:%S"))
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(out, indent=2) + "\n")
