@@ -125,7 +125,7 @@ solve:                          # the solvers (engine/solve, docs/solve.md)
     early_stop_improvement: 0.001  # relative improvement below which a feasible chunk stops
     seed: 0                     # sampling seed (results are reproducible)
   backtrack: true               # adaptive: an infeasible chunk redoes the previous one a mode up
-  retries: 3                    # ... and, when that one was at the top of its ladder (MPC: always; RL: never), redoes it with new draws this often per episode (0: one pass)
+  retries: 3                    # ... and, when that one was at the top of its ladder (MPC / RL: always; RL with a fresh agent), redoes it with new draws this often per episode (0: one pass)
   adaptive_margin: 1.0          # adaptive: a cheaper plan suffices if max e_t <= margin x C
   adaptive_require_grip: true   # adaptive: ... and grips where the reference moves the object
   rl:                           # residual PPO per window (brax networks + PPO loss)

@@ -408,7 +408,7 @@ def test_one_mode_mpc_retries_the_previous_chunk_with_new_draws(case, monkeypatc
     """solve.retries for one-mode MPC: a chunk that would end the episode redoes the
     previous chunk with the same mode and new random draws, here making the second chunk
     reachable. With retries=0, the paper's one-pass MPC, the episode ends there; a window
-    infeasible only past its first chunk commits, retries or not; pure RL never retries."""
+    infeasible only past its first chunk commits, retries or not."""
     from engine.solve import solver as S
 
     for retries in (0, 2):
@@ -455,17 +455,37 @@ def test_one_mode_mpc_retries_the_previous_chunk_with_new_draws(case, monkeypatc
     monkeypatch.setattr(S, "PLANNERS", {"mpc": late})
     res = S.solve(pb, be, cfg.solve, mode="mpc")
     assert calls == [0, 20, 40] and res.backtracks == 0 and res.metrics.tau == 60
-    calls.clear()
+    be.close()
 
-    def fails_second(ctx, win):
+
+def test_one_mode_rl_retries_with_a_fresh_agent(case, monkeypatch) -> None:
+    """Pure RL retries like MPC, but restarts from a new, untrained agent (seed + retry
+    number): the warm-started one, only reseeded, lands on the same plans."""
+    from engine.config import RLConfig
+    from engine.solve import solver as S
+    from engine.solve.rl import ResidualPPO
+
+    cfg = _cfg("solve.retries=1")
+    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
+                      cfg, max_steps=STEPS)
+    be, calls, agents = CPURollout(pb.scene, threads=1), [], []
+
+    def plan(ctx, win):
+        if ctx.rl_agent is None:
+            ctx.rl_agent = ResidualPPO(4, 2, RLConfig(hidden=(4, 4), seed=7))
+        agents.append(ctx.rl_agent)
         p = S.plan_replay(ctx, win)
         calls.append(win.k0)
-        ok = win.k0 == 0
+        ok = win.k0 == 0 or ctx.rl_agent.cfg.seed == 8  # only after the restart
         p.mode, p.feasible, p.tau = "rl", ok, (win.w if ok else 5)
         return p
-    monkeypatch.setattr(S, "PLANNERS", {"rl": fails_second})
+    monkeypatch.setattr(S, "PLANNERS", {"rl": plan})
     res = S.solve(pb, be, cfg.solve, mode="rl")
-    assert calls == [0, 20] and res.backtracks == 0 and res.metrics.tau < 60
+    assert calls == [0, 20, 0, 20] and res.backtracks == 1 and res.metrics.tau == STEPS
+    assert agents[0] is agents[1] and agents[2] is not agents[0]
+    assert res.chunks[0]["retry"] == 1
+    x = np.random.default_rng(0).normal(size=(3, 4)).astype(np.float32)  # new weights
+    assert not np.allclose(agents[0].act(x, True)[0], agents[2].act(x, True)[0])
     be.close()
 
 

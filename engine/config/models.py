@@ -288,9 +288,9 @@ class SolveConfig(BaseModel):
     rl: RLConfig = Field(default_factory=RLConfig)
     backtrack: StrictBool = True  # adaptive: an infeasible chunk redoes the previous one a mode up
     # when a chunk is infeasible and the previous one was already at the top of its ladder
-    # (adaptive: at RL; MPC: always, if the chunk would end the episode), redo the previous
-    # one with new random draws (adaptive: MPC, then RL; MPC: MPC) at most this many times
-    # per episode; 0 gives the paper's one-pass MPC. Pure RL never retries
+    # (adaptive: at RL; MPC / RL: always, if the chunk would end the episode), redo the
+    # previous one with new random draws (adaptive: MPC, then RL; MPC: MPC; RL: a fresh
+    # agent) at most this many times per episode; 0 gives the paper's one-pass MPC / RL
     retries: Annotated[StrictInt, Field(ge=0, le=100)] = 3
     # adaptive: a cheaper mode's plan is accepted when its worst e_t over the window is at
     # most adaptive_margin × C (1.0: any feasible plan; lower: keep a margin for later chunks)

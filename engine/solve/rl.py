@@ -104,6 +104,12 @@ class ResidualPPO:
     def from_state(cls, st: dict) -> "ResidualPPO":
         return cls(st["obs_size"], st["act_size"], RLConfig(**st["cfg"]), st)
 
+    def fresh(self, salt: int) -> "ResidualPPO":
+        """A new, untrained agent of the same sizes and config, initialised from seed
+        ``cfg.seed + salt``: a restart that forgets the warm start."""
+        return ResidualPPO(self.obs_size, self.act_size,
+                           self.cfg.model_copy(update=dict(seed=self.cfg.seed + int(salt))))
+
     def reseed(self, salt: int) -> None:
         """A new PRNG stream (folded with ``salt``): a retried window draws new samples."""
         import jax

@@ -298,11 +298,12 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     over per-chunk modes, one level deep.
 
     Retries (``cfg.retries`` per episode): when the previous chunk was already committed
-    at the top of the ladder — always, for one-mode MPC, and then only when the chunk
+    at the top of the ladder — always, for one-mode MPC / RL, and then only when the chunk
     itself would end the episode — it is solved again with new random draws (adaptive:
-    MPC, then RL; MPC: MPC): contact-rich windows are chaotic, and another sample of the
-    same search often lands where the next chunk is feasible. Pure RL does not retry.
-    Otherwise an infeasible chunk ends the episode at its termination step.
+    MPC, then RL with its key folded; MPC: MPC; RL: a fresh, untrained agent): contact-rich
+    windows are chaotic, and another sample of the same search often lands where the next
+    chunk is feasible. Otherwise an infeasible chunk ends the episode at its termination
+    step.
     Every step simulated, abandoned branches included, counts.
 
     With ``checkpoint`` (a directory), the solve is saved after every committed chunk and
@@ -316,10 +317,10 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     ladder = MODE_LADDER[mode]
     can_backtrack = cfg.backtrack and len(ladder) > 1
     # retries redo the previous chunk with new draws: for adaptive, once its ladder is
-    # used up (it needs backtracking); for one-mode MPC, the only way back. Not for Replay
-    # (deterministic) nor pure RL: its warm-started agent, reseeded, lands on the same
-    # plans (no failure of the suite rescued, docs/decisions.md)
-    can_retry = cfg.retries > 0 and (can_backtrack or ladder == ("mpc",))
+    # used up (it needs backtracking); for one-mode MPC / RL, the only way back (pure RL
+    # with a fresh agent: its warm-started one, reseeded, lands on the same plans). Not
+    # for Replay: it is deterministic
+    can_retry = cfg.retries > 0 and (can_backtrack or ladder in (("mpc",), ("rl",)))
     keep_snap = can_backtrack or can_retry
     ctx = _Ctx(problem, backend, cfg, np.random.default_rng(cfg.mpc.seed))
     st = dict(k0=0, state=sc.initial_state(), prev=ref.ctrl[0], nominal=ctx.U_ref.copy(),
@@ -364,7 +365,7 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
                 break
         snap = st.get("snap")
         up = can_backtrack and snap is not None and snap["level"] + 1 < len(ladder)
-        # one-mode MPC retries only where the episode would end (the chunk itself
+        # one-mode MPC / RL retry only where the episode would end (the chunk itself
         # terminates): a window infeasible past its first chunk still commits, as without
         # retries, so retries never change an episode that would succeed
         retry = can_retry and snap is not None and not up and st["retries"] < cfg.retries \
@@ -384,7 +385,10 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
                 from .rl import ResidualPPO
                 ctx.rl_agent = ResidualPPO.from_state(snap["agent"])
             if retry and ctx.rl_agent is not None:
-                ctx.rl_agent.reseed(nr)
+                if ladder == ("rl",):  # pure RL restarts from a new, untrained policy
+                    ctx.rl_agent = ctx.rl_agent.fresh(nr)
+                else:
+                    ctx.rl_agent.reseed(nr)
             continue
         tr = best.traj
         out = st["out"]
