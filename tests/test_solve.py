@@ -459,8 +459,9 @@ def test_one_mode_mpc_retries_the_previous_chunk_with_new_draws(case, monkeypatc
 
 
 def test_one_mode_rl_retries_with_a_fresh_agent(case, monkeypatch) -> None:
-    """Pure RL retries like MPC, but restarts from a new, untrained agent (seed + retry
-    number): the warm-started one, only reseeded, lands on the same plans."""
+    """Pure RL retries like MPC, but restarts from a new, untrained agent (its seed the
+    replaced agent's plus the retry number): the warm-started one, only reseeded, lands on
+    the same plans."""
     from engine.config import RLConfig
     from engine.solve import solver as S
     from engine.solve.rl import ResidualPPO

@@ -106,7 +106,7 @@ class ResidualPPO:
 
     def fresh(self, salt: int) -> "ResidualPPO":
         """A new, untrained agent of the same sizes and config, initialised from seed
-        ``cfg.seed + salt``: a restart that forgets the warm start."""
+        ``cfg.seed + salt`` (this agent's seed): a restart that forgets the warm start."""
         return ResidualPPO(self.obs_size, self.act_size,
                            self.cfg.model_copy(update=dict(seed=self.cfg.seed + int(salt))))
 

@@ -303,8 +303,7 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     MPC, then RL with its key folded; MPC: MPC; RL: a fresh, untrained agent): contact-rich
     windows are chaotic, and another sample of the same search often lands where the next
     chunk is feasible. Otherwise an infeasible chunk ends the episode at its termination
-    step.
-    Every step simulated, abandoned branches included, counts.
+    step. Every step simulated, abandoned branches included, counts.
 
     With ``checkpoint`` (a directory), the solve is saved after every committed chunk and
     resumed from there (engine/solve/checkpoint.py)."""
@@ -372,7 +371,8 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
             and (can_backtrack or best.tau < h)
         if not best.feasible and (up or retry):
             # back one chunk: redo it from its start, one mode up the ladder; when it was
-            # already solved at the top, redo it with new random draws (MPC, then RL)
+            # already solved at the top, redo it with new random draws (adaptive: MPC,
+            # then RL; one-mode: its mode)
             sim, nb, nr = st["sim"], st["backtracks"] + 1, st["retries"] + int(retry)
             st.clear()
             st.update(_copy_state(snap["st"]), snap=None)
