@@ -77,7 +77,7 @@ def _chunk_log(res) -> list[dict]:
                         feasible=ch.get("feasible", True), sim_steps=int(sim),
                         wall_s=ch.get("wall_s", {}),
                         reward_sum=round(r, 4),
-                        **{k: ch[k] for k in ("backtracked", "retry") if k in ch}))
+                        **{f: ch[f] for f in ("backtracked", "retry") if f in ch}))
     return out
 
 

@@ -39,9 +39,14 @@ def _cfg(*extra: str):
                               "solve.threads=2", "solve.preview=false", *extra])
 
 
+def _mustard(case, cfg, steps: int = STEPS):
+    """The fixture's mustard problem, cut to its first ``steps`` control steps."""
+    return load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
+                        cfg, max_steps=steps)
+
+
 def test_problem_from_artifacts(case) -> None:
-    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
-                      _cfg(), max_steps=STEPS)
+    pb = _mustard(case, _cfg())
     assert pb.reference.steps == STEPS + 1
     assert pb.scene.tracked == ["mustard"]  # the plate does not move: welded, not tracked
     assert pb.scene.info["objects"]["plate"]["joint"] == "fixed"
@@ -54,8 +59,7 @@ def test_problem_from_artifacts(case) -> None:
 
 def test_replay_and_mpc_metrics_and_cost(case) -> None:
     cfg = _cfg()
-    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
-                      cfg, max_steps=STEPS)
+    pb = _mustard(case, cfg)
     be = CPURollout(pb.scene, threads=2)
     rep = solve(pb, be, cfg.solve, mode="replay")
     assert rep.metrics.steps == STEPS and rep.metrics.sim_steps == STEPS
@@ -211,8 +215,7 @@ def test_real_transfer_preset_scores_randomised_copies(case) -> None:
     from pathlib import Path
     cfg = load_config(Path(__file__).parents[1] / "configs" / "solve_real.yaml",
                       ["solve.mpc.samples=4", "solve.mpc.iterations=1", "solve.threads=2"])
-    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
-                      cfg, max_steps=20)
+    pb = _mustard(case, cfg, 20)
     from engine.sim import make_variants
     dr = cfg.solve.domain_randomization
     be = CPURollout(pb.scene, 2, make_variants(pb.scene, 8, dr.mass_scale, dr.pair_margin_m))
@@ -228,8 +231,7 @@ RL_SMALL = ("solve.rl.envs=8", "solve.rl.iterations=2", "solve.rl.minibatches=2"
 
 def test_rl_and_adaptive_modes_count_every_step(case) -> None:
     cfg = _cfg(*RL_SMALL)
-    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
-                      cfg, max_steps=STEPS)
+    pb = _mustard(case, cfg)
     be = CPURollout(pb.scene, threads=2)
     for mode in ("rl", "adaptive"):
         n0 = be.steps_simulated
@@ -259,8 +261,7 @@ def test_rl_action_repeat_holds_the_residual(case) -> None:
     held for k control steps; every simulated step is still counted."""
     k = 5
     cfg = _cfg(*RL_SMALL, f"solve.rl.action_repeat={k}", "solve.rl.early_stop=false")
-    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
-                      cfg, max_steps=20)
+    pb = _mustard(case, cfg, 20)
     be = CPURollout(pb.scene, threads=2)
     res = solve(pb, be, cfg.solve, mode="rl")
     c = res.chunks[0]
@@ -333,8 +334,7 @@ def test_adaptive_backtracks_one_chunk_up_the_ladder(case, monkeypatch) -> None:
     from engine.solve import solver as S
 
     cfg = _cfg()
-    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
-                      cfg, max_steps=STEPS)
+    pb = _mustard(case, cfg)
     be = CPURollout(pb.scene, threads=1)
     calls, committed_first = [], {}
 
@@ -372,8 +372,7 @@ def test_adaptive_retries_a_chunk_already_at_rl_with_new_draws(case, monkeypatch
 
     for retries in (0, 1):
         cfg = _cfg(f"solve.retries={retries}")
-        pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
-                          cfg, max_steps=STEPS)
+        pb = _mustard(case, cfg)
         be = CPURollout(pb.scene, threads=1)
         calls, rng_at, rl_first = [], [], []
 
@@ -413,8 +412,7 @@ def test_one_mode_mpc_retries_the_previous_chunk_with_new_draws(case, monkeypatc
 
     for retries in (0, 2):
         cfg = _cfg(f"solve.retries={retries}")
-        pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
-                          cfg, max_steps=STEPS)
+        pb = _mustard(case, cfg)
         be = CPURollout(pb.scene, threads=1)
         calls, draws, first_plans = [], [], []
 
@@ -442,8 +440,7 @@ def test_one_mode_mpc_retries_the_previous_chunk_with_new_draws(case, monkeypatc
         be.close()
     # a window infeasible only past its first chunk commits that chunk, as without retries
     cfg = _cfg("solve.retries=2")
-    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
-                      cfg, max_steps=60)
+    pb = _mustard(case, cfg, 60)
     be, calls = CPURollout(pb.scene, threads=1), []
 
     def late(ctx, win):
@@ -467,8 +464,7 @@ def test_one_mode_rl_retries_with_a_fresh_agent(case, monkeypatch) -> None:
     from engine.solve.rl import ResidualPPO
 
     cfg = _cfg("solve.retries=1")
-    pb = load_problem(case / "mustard", case / "mustard_twin", case / "mustard_retarget",
-                      cfg, max_steps=STEPS)
+    pb = _mustard(case, cfg)
     be, calls, agents = CPURollout(pb.scene, threads=1), [], []
 
     def plan(ctx, win):

@@ -58,7 +58,7 @@ class SolveResult:
     chunks: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
     resumed_at: int | None = None  # control step a checkpointed solve resumed from
-    backtracks: int = 0  # adaptive: chunks solved again (one mode up, or by a retry; solve_chunked)
+    backtracks: int = 0  # chunks solved again: one mode up (adaptive) or by a retry (solve_chunked)
 
     def summary(self) -> dict:
         d = self.metrics.as_dict()
@@ -401,11 +401,11 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
         rec = dict(start=k0, steps=h, window=w, mode=best.mode, feasible=best.feasible,
                    score=round(best.total, 4), tau=best.tau, tried=tried,
                    sim_steps=spent, sim_total=st["sim"], wall_s=walls, **best.info)
-        if st.get("redo"):  # this chunk is a redo (one-mode retries start at level 0)
+        redo = st.pop("redo", None)  # this chunk is a redo (one-mode retries start at level 0)
+        if redo:
             rec["backtracked"] = True
-            if st.get("redo") == "retry":
+            if redo == "retry":
                 rec["retry"] = st["retries"]
-        st.pop("redo", None)
         st["chunks"].append(rec)
         st["nominal"][k0:k0 + w] = best.ctrl
         if best.tau < h:
