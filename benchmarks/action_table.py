@@ -21,6 +21,7 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -34,7 +35,12 @@ from benchmarks.suite import TASKS, prepare_case  # noqa: E402
 
 
 def _solve_case(case: str, modes: list[str], overrides: list[str], threads: int,
-                config: str | None = None) -> list[dict]:
+                config: str | None = None, checkpoints: str | None = None) -> list[dict]:
+    """Solve one suite case in each of ``modes``; one metrics row per mode. With
+    ``checkpoints`` (a folder) each solve keeps a chunk checkpoint in
+    ``checkpoints/<case>__<mode>`` and resumes from it, and its ``wall_s`` is the solver's
+    own (the committed chunks of earlier, killed attempts included); the folder is removed
+    once the row is made."""
     from engine.config import load_config
     from engine.sim import load_problem, make_backend, make_variants
     from engine.solve import rollout_batch, solve
@@ -50,12 +56,19 @@ def _solve_case(case: str, modes: list[str], overrides: list[str], threads: int,
     be = make_backend(pb.scene, cfg.solve.backend, threads, variants,  # one compile per case
                       batch=batch, gpu_min_batch=cfg.solve.gpu_min_batch)
     for mode in modes:
+        ck = Path(checkpoints) / f"{c.name}__{mode}" if checkpoints else None
         t0 = time.perf_counter()
-        res = solve(pb, be, cfg.solve, mode=mode)
+        res = solve(pb, be, cfg.solve, mode=mode, checkpoint=ck)
+        wall = time.perf_counter() - t0
+        if ck is not None:
+            wall = res.wall_s  # the solver's clock, carried over a resumed checkpoint
         m = res.metrics.as_dict()
-        m.update(case=c.name, task=pb.task, mode=mode, wall_s=time.perf_counter() - t0,
+        m.update(case=c.name, task=pb.task, mode=mode, wall_s=wall,
+                 resumed_at=res.resumed_at,
                  chunks=len(res.chunks), backtracks=res.backtracks, chunk_log=_chunk_log(res))
         out.append(m)
+        if ck is not None:
+            shutil.rmtree(ck, ignore_errors=True)
     if hasattr(be, "close"):
         be.close()
     return out
@@ -112,6 +125,9 @@ def main(argv=None) -> int:
     ap.add_argument("--resume", action="store_true",
                     help="keep the episodes already in --jsonl and solve only the missing "
                          "(case, mode) pairs; the table is made from all of them")
+    ap.add_argument("--checkpoints", help="folder of per-episode chunk checkpoints: an "
+                    "episode killed mid-way (a timeout) resumes at its last committed chunk "
+                    "on the next --resume run")
     ap.add_argument("--config", help="YAML preset, e.g. configs/sim_mjx.yaml")
     ap.add_argument("overrides", nargs="*", help="config overrides key=value")
     a = ap.parse_args(argv)
@@ -140,7 +156,8 @@ def main(argv=None) -> int:
     n_resumed = len(rows)
     todo = [(c, [m for m in modes if (Path(c).name, m) not in done]) for c in cases]
     with ProcessPoolExecutor(a.jobs) as ex:
-        futs = {ex.submit(_solve_case, c, ms, a.overrides, threads, a.config): c
+        futs = {ex.submit(_solve_case, c, ms, a.overrides, threads, a.config,
+                          a.checkpoints): c
                 for c, ms in todo if ms}
         for f in as_completed(futs):  # rows land as episodes finish (a timeout keeps them)
             for r in f.result():
