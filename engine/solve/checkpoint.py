@@ -107,8 +107,8 @@ def _pack(st: dict, prefix: str, arrays: dict) -> dict:
         for k in _OUT:
             arrays[f"{prefix}out_{k}"] = np.concatenate(st["out"][k])
     return dict(k0=st["k0"], sim=st["sim"], tau_fail=st["tau_fail"], chunks=st["chunks"],
-                ladder_from=st.get("ladder_from", 0), backtracks=st.get("backtracks", 0),
-                retries=st.get("retries", 0), has_out=bool(n))
+                ladder_from=st["ladder_from"], backtracks=st["backtracks"],
+                retries=st["retries"], has_out=bool(n))
 
 
 def _unpack(meta: dict, prefix: str, z) -> dict:

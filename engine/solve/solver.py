@@ -278,8 +278,8 @@ def _copy_state(st: dict) -> dict:
                 nominal=st["nominal"].copy(), sim=st["sim"], tau_fail=st["tau_fail"],
                 chunks=[dict(c) for c in st["chunks"]],
                 out={k: list(v) for k, v in st["out"].items()},
-                ladder_from=st.get("ladder_from", 0), backtracks=st.get("backtracks", 0),
-                retries=st.get("retries", 0))
+                ladder_from=st["ladder_from"], backtracks=st["backtracks"],
+                retries=st["retries"])
 
 
 def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
@@ -346,7 +346,7 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
             p_start, q_start = ref.obj_pos[0], ref.obj_quat[0]
         win = Window(k0, w, _dr_initial_states(problem, st["state"], ctx.n_dr, xy, ctx.rng),
                      st["nominal"][k0:k0 + w].copy(), st["prev"], p_start, q_start)
-        first = st.get("ladder_from", 0)
+        first = st["ladder_from"]
         best, level, tried, spent, walls = None, first, [], {}, {}
         for idx in range(first, len(ladder)):
             m = ladder[idx]
