@@ -222,3 +222,20 @@ def test_solver_contact_set() -> None:
     full = build_scene([cube, plate], TABLE_Z, q_above(), FPS, SimConfig(substeps=5)).model
     assert full.geom_contype[full.geom("floor").id] and full.geom_conaffinity[
         full.geom(hand[0]).id] & full.geom_contype[full.geom(hand[1]).id]
+
+
+def test_mjx_imports_quietly_without_warp():
+    """Without warp-lang, ``mujoco.mjx`` prints "Failed to import warp" on import (the
+    control run shows the block works); ``import_mjx`` swallows exactly that."""
+    import subprocess
+    import sys
+
+    block = "import sys; sys.modules['warp'] = None; "  # as if warp-lang were missing
+    env = {"JAX_PLATFORMS": "cpu", "PATH": "/usr/bin:/bin"}
+    loud = subprocess.run([sys.executable, "-c", block + "from mujoco import mjx"],
+                          capture_output=True, text=True, env=env, check=True)
+    assert "Failed to import warp" in loud.stdout
+    quiet = subprocess.run(
+        [sys.executable, "-c", block + "from engine.sim.mjx_import import import_mjx; "
+         "print(import_mjx().__name__)"], capture_output=True, text=True, env=env, check=True)
+    assert quiet.stdout == "mujoco.mjx\n"

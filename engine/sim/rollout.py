@@ -172,8 +172,10 @@ class MJXRollout:
     def __init__(self, scene: SimScene, variants: list[mujoco.MjModel] | None = None) -> None:
         import jax
         import jax.numpy as jnp
-        from mujoco import mjx
 
+        from .mjx_import import import_mjx
+
+        mjx = import_mjx()
         self.scene = scene
         self.variants = variants or [scene.model]
         m = scene.model_no_contact_sensors or scene.model

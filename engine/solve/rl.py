@@ -53,6 +53,10 @@ class ResidualPPO:
         import jax
         import jax.numpy as jnp
         import optax
+
+        from engine.sim.mjx_import import import_mjx
+
+        import_mjx()  # brax imports mujoco.mjx: without its warp-missing prints
         from brax.training.acme import running_statistics, specs
         from brax.training.agents.ppo import losses, networks
 
