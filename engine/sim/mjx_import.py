@@ -18,9 +18,7 @@ from types import ModuleType
 
 def import_mjx() -> ModuleType:
     """``mujoco.mjx``; its warp-missing prints are swallowed (module docs)."""
-    if "mujoco.mjx" not in sys.modules and importlib.util.find_spec("warp") is None:
-        with contextlib.redirect_stdout(io.StringIO()):
-            from mujoco import mjx
-        return mjx
-    from mujoco import mjx
+    quiet = "mujoco.mjx" not in sys.modules and importlib.util.find_spec("warp") is None
+    with contextlib.redirect_stdout(io.StringIO()) if quiet else contextlib.nullcontext():
+        from mujoco import mjx
     return mjx
