@@ -38,9 +38,9 @@ def _solve_case(case: str, modes: list[str], overrides: list[str], threads: int,
                 config: str | None = None, checkpoints: str | None = None) -> list[dict]:
     """Solve one suite case in each of ``modes``; one metrics row per mode. With
     ``checkpoints`` (a folder) each solve keeps a chunk checkpoint in
-    ``checkpoints/<case>__<mode>`` and resumes from it, and its ``wall_s`` is the solver's
-    own (the committed chunks of earlier, killed attempts included); the folder is removed
-    once the row is made."""
+    ``checkpoints/<case>__<mode>`` and resumes from it (its ``wall_s``, the solver's own
+    clock, then includes the committed chunks of earlier, killed attempts); the folder is
+    removed once the row is made."""
     from engine.config import load_config
     from engine.sim import load_problem, make_backend, make_variants
     from engine.solve import rollout_batch, solve
@@ -57,13 +57,10 @@ def _solve_case(case: str, modes: list[str], overrides: list[str], threads: int,
                       batch=batch, gpu_min_batch=cfg.solve.gpu_min_batch)
     for mode in modes:
         ck = Path(checkpoints) / f"{c.name}__{mode}" if checkpoints else None
-        t0 = time.perf_counter()
         res = solve(pb, be, cfg.solve, mode=mode, checkpoint=ck)
-        wall = time.perf_counter() - t0
-        if ck is not None:
-            wall = res.wall_s  # the solver's clock, carried over a resumed checkpoint
         m = res.metrics.as_dict()
-        m.update(case=c.name, task=pb.task, mode=mode, wall_s=wall,
+        # the solver's own clock (a resumed checkpoint carries the earlier attempts' time)
+        m.update(case=c.name, task=pb.task, mode=mode, wall_s=res.wall_s,
                  resumed_at=res.resumed_at,
                  chunks=len(res.chunks), backtracks=res.backtracks, chunk_log=_chunk_log(res))
         out.append(m)
