@@ -22,6 +22,10 @@ import json
 import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.action_table import _aggregate  # noqa: E402  (SR, Cost, ... as in the table)
+
 
 def compare(rows: list[dict], modes: list[str], cores: int) -> dict:
     """The per-mode figures on the cases every mode finished (module docs)."""
@@ -32,18 +36,14 @@ def compare(rows: list[dict], modes: list[str], cores: int) -> dict:
     out: dict = dict(cases=cases, cores=cores, modes={})
     for m in modes:
         rs = [by[(c, m)] for c in cases]
-        wins = [r for r in rs if r["success"]]
+        agg = _aggregate(rs)
         wall = sum(r["wall_s"] for r in rs)
-        phys = sum(r["physics_steps"] for r in rs)
-        out["modes"][m] = dict(
-            episodes=len(rs), successes=len(wins), sr=len(wins) / len(rs),
-            wall_s=round(wall, 1), demos_per_hour=round(len(wins) * 3600 * cores / wall, 1),
-            physics_steps_per_s_per_core=round(phys / wall),
-            control_steps_per_episode=round(sum(r["sim_steps"] for r in rs) / len(rs)),
-            wall_s_per_episode=round(wall / len(rs), 1),
-            cost=(round(sum(r["sim_steps"] for r in wins) / sum(r["steps"] for r in wins), 1)
-                  if wins else None),
-            succeeded=[r["case"] for r in wins])
+        agg.update(demos_per_hour=round(agg["successes"] * 3600 * cores / wall, 1),
+                   physics_steps_per_s_per_core=round(sum(r["physics_steps"] for r in rs) / wall),
+                   control_steps_per_episode=round(sum(r["sim_steps"] for r in rs) / len(rs)),
+                   wall_s_per_episode=round(wall / len(rs), 1),
+                   succeeded=[r["case"] for r in rs if r["success"]])
+        out["modes"][m] = agg
     return out
 
 

@@ -9,7 +9,8 @@ from benchmarks.demos_per_hour import compare, main
 
 def _row(case: str, mode: str, success: bool, wall: float, sim: int, steps: int = 100):
     return dict(case=case, mode=mode, success=success, wall_s=wall, sim_steps=sim,
-                physics_steps=10 * sim, steps=steps)
+                physics_steps=10 * sim, steps=steps, tau=steps if success else steps // 2,
+                reward_sum=0.5 * steps)
 
 
 def test_demos_per_hour_compares_the_cases_both_modes_finished(tmp_path):
