@@ -2,6 +2,9 @@
 # (engine/config/models.py). Units are in the key names: _m metres, _deg degrees.
 # Override any key on the command line with dotted keys, e.g. `synth.width=320`.
 
+robot:                          # the robot hand on the floating wrist (engine/robots, docs/robots.md)
+  name: xhand                   # xhand (our 12-DoF XHand model) | leap (Menagerie's 16-DoF LEAP hand)
+
 synth:                          # the synthetic egocentric world (engine/synth)
   # --- head camera (undistorted pinhole, OpenCV axes) ---
   width: 640                    # image width in pixels (even, 32..4096)

@@ -373,7 +373,8 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     from engine.retarget.cli_entry import run_retarget
 
     return _stage_command(args, "retarget",
-                          lambda cfg, out: run_retarget(args.episode, out, cfg.retarget),
+                          lambda cfg, out: run_retarget(args.episode, out, cfg.retarget,
+                                                           robot=cfg.robot.name),
                           (EpisodeError, RetargetError))
 
 

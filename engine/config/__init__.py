@@ -2,9 +2,9 @@
 
 from .loader import ConfigError, config_hash, dump_config, load_config, parse_value
 from .models import (DomainRandConfig, EngineConfig, MPCConfig, ObjectiveConfig, RLConfig,
-                     RetargetConfig, SimConfig, SolveConfig, SynthConfig, TwinConfig,
+                     RetargetConfig, RobotConfig, SimConfig, SolveConfig, SynthConfig, TwinConfig,
                      StoreConfig, VisualConfig)
 
 __all__ = ["ConfigError", "DomainRandConfig", "EngineConfig", "MPCConfig", "ObjectiveConfig", "RLConfig",
-           "RetargetConfig", "SimConfig", "SolveConfig", "StoreConfig", "SynthConfig", "TwinConfig", "VisualConfig",
+           "RetargetConfig", "RobotConfig", "SimConfig", "SolveConfig", "StoreConfig", "SynthConfig", "TwinConfig", "VisualConfig",
            "config_hash", "dump_config", "load_config", "parse_value"]

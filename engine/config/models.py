@@ -337,11 +337,27 @@ class StoreConfig(BaseModel):
     url: str | None = None
 
 
+def _known_robot(name: str) -> str:
+    from engine.robots.registry import names  # the registry (engine.robots) knows the hands
+    if name not in names():
+        raise ValueError(f"unknown robot {name!r} (known: {', '.join(names())})")
+    return name
+
+
+class RobotConfig(BaseModel):
+    """The robot hand the demonstrations are made for (engine/robots, docs/robots.md)."""
+
+    model_config = SECTION_CONFIG
+
+    name: Annotated[str, AfterValidator(_known_robot)] = "xhand"  # xhand | leap
+
+
 class EngineConfig(BaseModel):
     """The whole configuration: one field per section. Adding a section is one line here."""
 
     model_config = SECTION_CONFIG
 
+    robot: RobotConfig = Field(default_factory=RobotConfig)
     synth: SynthConfig = Field(default_factory=SynthConfig)
     twin: TwinConfig = Field(default_factory=TwinConfig)
     retarget: RetargetConfig = Field(default_factory=RetargetConfig)

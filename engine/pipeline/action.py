@@ -30,7 +30,10 @@ def _twin(ctx: StageContext) -> dict[str, Any]:
 
 def _retarget(ctx: StageContext) -> dict[str, Any]:
     from engine.retarget.cli_entry import run_retarget
-    return run_retarget(ctx.input_dir("episode"), ctx.out_dir, ctx.config, validate=False)
+    assert isinstance(ctx.config, EngineConfig)
+    # the robot is chosen here: retarget.npz records it and every later stage reads it there
+    return run_retarget(ctx.input_dir("episode"), ctx.out_dir, ctx.config.retarget,
+                        validate=False, robot=ctx.config.robot.name)
 
 
 def _solve(ctx: StageContext) -> dict[str, Any]:
@@ -54,6 +57,8 @@ def _errors(*names: str) -> tuple[type[BaseException], ...]:
     if "retarget" in names:
         from engine.retarget import RetargetError
         out.append(RetargetError)
+        from engine.robots import RobotError
+        out.append(RobotError)
     if "sim" in names:
         from engine.sim import SceneError
         out.append(SceneError)
@@ -62,7 +67,7 @@ def _errors(*names: str) -> tuple[type[BaseException], ...]:
 
 TWIN = Stage(name="twin", version="1", run=_twin, config_section="twin",
              inputs=("episode", "ingest"), permanent_errors=_errors("twin"))
-RETARGET = Stage(name="retarget", version="1", run=_retarget, config_section="retarget",
+RETARGET = Stage(name="retarget", version="2", run=_retarget, config_section=("robot", "retarget"),
                  inputs=("episode", "ingest", "twin"), permanent_errors=_errors("retarget"))
 SOLVE = Stage(name="solve", version="2", run=_solve, config_section=("sim", "solve"),
               inputs=("episode", "twin", "retarget"), permanent_errors=_errors("sim"))

@@ -19,6 +19,7 @@ import numpy as np
 
 from engine.config import EngineConfig, StoreConfig
 from engine.episode import EpisodeError, read_episode
+from engine.robots import XHAND, get_robot
 
 from .stage import Stage, StageContext
 
@@ -46,11 +47,13 @@ def _commit(ctx: StageContext) -> dict[str, Any]:
     solve_dir, render_dir = ctx.input_dir("solve"), ctx.input_dir("render")
     with np.load(solve_dir / "solve.npz") as z:
         ctrl = z["ctrl"]
+        robot = get_robot(str(z["robot"])) if "robot" in z.files else XHAND
     with np.load(render_dir / "states.npz") as z:  # per video frame, as rendered
         states, T_world_obj = z["qpos"], z["T_world_obj"]
         names = [str(n) for n in z["object_names"]]
     N = ep.num_frames
-    proprio = states[:, :18]  # wrist x, y, z (m), roll, pitch, yaw (rad), 12 fingers (rad)
+    # the robot's joints lead qpos: wrist x, y, z (m), roll, pitch, yaw (rad), fingers (rad)
+    proprio = states[:, :robot.nq]
     # the command that leads from frame t to t + 1; past an early termination (NaN rows)
     # or the end of the trajectory the last command is held, as the states are
     action = np.empty((N, ctrl.shape[1]))
@@ -65,6 +68,7 @@ def _commit(ctx: StageContext) -> dict[str, Any]:
     mask = read_masks(render_dir / "masks.npz")["robot"]
     solve_s = json.loads((solve_dir / "solve.json").read_text())
     render_s = json.loads((render_dir / "render.json").read_text())
+    side = str(solve_s.get("side") or ep.meta.hands[0])
     metrics = dict(sr=float(bool(solve_s.get("success"))), step=solve_s.get("step"),
                    reward=solve_s.get("reward"), cost=solve_s.get("cost"),
                    mode=solve_s.get("mode"), sim_steps=solve_s.get("sim_steps"),
@@ -83,7 +87,9 @@ def _commit(ctx: StageContext) -> dict[str, Any]:
     attempt = store.write_episode(
         ep.id, rgb=rgb, proprio=proprio.astype(np.float32), action=action.astype(np.float32),
         object_poses=T_world_obj, object_names=names, robot_visible_mask=mask, fps=ep.fps,
-        source=ep.meta.source, task=ep.meta.task, metrics=metrics, provenance=provenance)
+        source=ep.meta.source, task=ep.meta.task, metrics=metrics, provenance=provenance,
+        robot_type=robot.robot_type, proprio_names=robot.proprio_names(side),
+        action_names=robot.action_names(side))
     return dict(episode=ep.id, attempt=attempt, frames=N, sr=metrics["sr"], store=str(store.root))
 
 
@@ -96,6 +102,6 @@ def _errors() -> tuple[type[BaseException], ...]:
 
 RENDER = Stage(name="render", version="2", run=_render, config_section=("sim", "visual"),
                inputs=("episode", "twin", "retarget", "solve"), permanent_errors=_errors())
-COMMIT = Stage(name="commit", version="3", run=_commit, config_section="store",
+COMMIT = Stage(name="commit", version="4", run=_commit, config_section="store",
                inputs=("episode", "ingest", "twin", "retarget", "solve", "render"),
                permanent_errors=(EpisodeError, ValueError))

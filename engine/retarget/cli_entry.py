@@ -1,11 +1,14 @@
 """Retarget one episode folder and write its artifacts (for ``egoengine retarget``).
 
 ``retarget.npz`` holds, per declared hand ``<side>`` (``left`` / ``right``):
-``<side>_q_ref`` [N,18] rad/m, ``<side>_tip_pos_m`` [N,5,3], ``<side>_tip_target_m``
-[N,5,3], ``<side>_palm_pos_m`` [N,3], ``<side>_tip_err_m`` [N,5], ``<side>_wrist_rot_err_rad``
-[N], ``<side>_tracked`` [N] bool, ``<side>_scale`` [] — world frame, metres, radians.
-``retarget.json`` is a small summary (see ``summarize``). ``overlay.mp4`` (when
-``overlay_video``): the human hand | the retargeted XHand in the episode camera.
+``robot`` [] (the embodiment's name, ``engine.robots``), and per declared hand ``<side>``:
+``<side>_q_ref`` [N,nq] rad/m (6 wrist + the robot's finger joints),
+``<side>_joint_names`` [nq], ``<side>_tip_pos_m`` [N,F,3], ``<side>_tip_target_m`` [N,F,3]
+(F fingertips, thumb first), ``<side>_palm_pos_m`` [N,3], ``<side>_tip_err_m`` [N,F],
+``<side>_wrist_rot_err_rad`` [N], ``<side>_tracked`` [N] bool, ``<side>_scale`` [] — world
+frame, metres, radians. ``retarget.json`` is a small summary (see ``summarize``).
+``overlay.mp4`` (when ``overlay_video``): the human hand | the retargeted robot hand in the
+episode camera.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import numpy as np
 
 from engine.config import RetargetConfig
 from engine.episode import read_episode
+from engine.robots import Embodiment, get_robot
 
 from .retarget import RetargetResult, build_hand_model, retarget_hand
 
@@ -29,7 +33,7 @@ OVERLAY_NAME = "overlay.mp4"
 
 def count_self_collisions(res: RetargetResult) -> int:
     """Frames of ``res.q_ref`` with a penetrating contact between two robot hand geoms."""
-    hand = build_hand_model(res.side)
+    hand = build_hand_model(res.side, get_robot(res.robot))
     data = mujoco.MjData(hand.model)
     bad = 0
     for q in res.q_ref:
@@ -41,20 +45,23 @@ def count_self_collisions(res: RetargetResult) -> int:
 
 def count_limit_violations(res: RetargetResult, tol: float = 1e-9) -> int:
     """Finger joint values outside their range (count over frames × joints)."""
-    hand = build_hand_model(res.side)
-    q = res.q_ref[:, 6:]
-    return int(((q < hand.joint_lower[6:] - tol) | (q > hand.joint_upper[6:] + tol)).sum())
+    hand = build_hand_model(res.side, get_robot(res.robot))
+    f = hand.robot.group("fingers")
+    q = res.q_ref[:, f]
+    return int(((q < hand.joint_lower[f] - tol) | (q > hand.joint_upper[f] + tol)).sum())
 
 
 def summarize(res: RetargetResult, seconds: float) -> dict:
     """JSON-able numbers of one hand's result (metres, degrees, frames per second)."""
     err = res.tip_err_m
-    return dict(
+    g = get_robot(res.robot).groups
+    return dict(robot=res.robot,
         frames=int(len(res.q_ref)), scale=float(res.scale),
         tip_err_median_m=float(np.median(err)), tip_err_p90_m=float(np.percentile(err, 90)),
         wrist_rot_err_median_deg=float(np.degrees(np.median(res.wrist_rot_err_rad))),
-        max_finger_step_rad=float(np.abs(np.diff(res.q_ref[:, 6:], axis=0)).max(initial=0.0)),
-        max_wrist_angle_step_rad=float(np.abs(np.diff(res.q_ref[:, 3:6], axis=0)).max(
+        max_finger_step_rad=float(np.abs(np.diff(res.q_ref[:, g["fingers"]], axis=0)).max(
+            initial=0.0)),
+        max_wrist_angle_step_rad=float(np.abs(np.diff(res.q_ref[:, g["wrist_rot"]], axis=0)).max(
             initial=0.0)),
         collision_backoffs=int(res.collision_backoffs),
         joint_limit_violations=count_limit_violations(res),
@@ -63,24 +70,28 @@ def summarize(res: RetargetResult, seconds: float) -> dict:
 
 
 def run_retarget(episode_dir: str | Path, out_dir: str | Path,
-                 cfg: RetargetConfig | None = None, validate: bool = True) -> dict:
-    """Retarget every declared hand of the episode; write ``retarget.npz`` + ``.json``.
+                 cfg: RetargetConfig | None = None, validate: bool = True,
+                 robot: str | Embodiment = "xhand") -> dict:
+    """Retarget every declared hand of the episode to ``robot`` (a registered name or an
+    embodiment); write ``retarget.npz`` + ``.json``.
 
     Returns the summary written to ``retarget.json``. ``validate=False`` skips the episode
     validation (which decodes the videos) for a folder an earlier stage already checked.
     Raises ``RetargetError`` (a hand cannot be retargeted) or ``EpisodeError``.
     """
     cfg = cfg or RetargetConfig()
+    rob = get_robot(robot) if isinstance(robot, str) else robot
     ep = read_episode(episode_dir, validate=validate)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    arrays: dict[str, np.ndarray] = {}
+    arrays: dict[str, np.ndarray] = {"robot": np.array(rob.name)}
     hands: dict[str, dict] = {}
     try:
         for side, k in zip(ep.meta.hands, ep.meta.hand_slots):
             t0 = time.perf_counter()
             res = retarget_hand(ep.hands.keypoints[:, k], ep.hands.wrist_pose[:, k],
-                                ep.hands.confidence[:, k], side, cfg)
+                                ep.hands.confidence[:, k], side, cfg,
+                                hand=build_hand_model(side, rob))
             hands[side] = summarize(res, time.perf_counter() - t0)
             arrays.update({f"{side}_q_ref": res.q_ref, f"{side}_tip_pos_m": res.tip_pos_m,
                            f"{side}_tip_target_m": res.tip_target_m,
@@ -91,12 +102,12 @@ def run_retarget(episode_dir: str | Path, out_dir: str | Path,
                            f"{side}_scale": np.float64(res.scale),
                            f"{side}_joint_names": np.array(res.joint_names)})
         np.savez(out / NPZ_NAME, **arrays)
-        summary = dict(episode=str(ep.meta.id), fps=float(ep.fps), hands=hands,
+        summary = dict(episode=str(ep.meta.id), fps=float(ep.fps), robot=rob.name, hands=hands,
                        config=cfg.model_dump(mode="json"))
         if cfg.overlay_video:
             from .overlay import write_overlay
             q = {s: arrays[f"{s}_q_ref"] for s in ep.meta.hands}
-            summary["overlay"] = str(write_overlay(ep, q, out / OVERLAY_NAME))
+            summary["overlay"] = str(write_overlay(ep, q, out / OVERLAY_NAME, robot=rob))
     finally:
         ep.close()
     (out / JSON_NAME).write_text(json.dumps(summary, indent=2))

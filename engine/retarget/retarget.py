@@ -1,4 +1,8 @@
-"""Human hand keypoints → XHand reference joint trajectory ``q_ref`` with mink.
+"""Human hand keypoints → robot hand reference joint trajectory ``q_ref`` with mink.
+
+The robot is any :class:`engine.robots.Embodiment` (default the XHand): its tip sites, the
+human landmarks they follow, the fingers that calibrate the scale, the self-collision pairs
+and the open posture all come from it.
 
 Per frame t (paper, "Human-Centric Retargeting"):
 
@@ -12,16 +16,19 @@ Per frame t (paper, "Human-Centric Retargeting"):
   toward the scaled human fingertip position in the human hand frame:
   ``p_hand_tip_target = s · R_world_wrist_humanᵀ (p_world_tip − p_world_wrist)`` (position
   only). Both hand frames share the convention x distal, z dorsal, origin at the wrist.
-- posture: a ``PostureTask`` toward ``OPEN_POSE`` on the finger joints only (wrist cost 0).
-- limits: ``ConfigurationLimit`` and a ``CollisionAvoidanceLimit`` over finger pairs
-  (thumb vs index/middle/ring/pinky links, neighbouring distal links, distal links vs palm).
+- posture: a ``PostureTask`` toward the embodiment's ``open_pose`` on the finger joints only
+  (wrist cost 0).
+- limits: ``ConfigurationLimit`` and a ``CollisionAvoidanceLimit`` over the embodiment's
+  finger pairs (XHand: thumb vs index/middle/ring/pinky links, neighbouring distal links,
+  distal links vs palm).
 
 Each frame is warm-started from the previous solution (fingers) with the wrist joints
 seeded from the target wrist pose (Euler angles unwrapped toward the previous frame), then
 ``ik_iterations`` steps of ``mink.solve_ik`` are integrated with step ``dt_s``.
 
-Scale ``s`` (human → robot): median over confident frames and over the four long fingers
-(index, middle, ring, pinky) of ``L_robot,k / L_human,k(t)``, where ``L_human,k(t)`` is the
+Scale ``s`` (human → robot): median over confident frames and over the embodiment's
+``scale_fingers`` (XHand: index, middle, ring, pinky) of ``L_robot,k / L_human,k(t)``, where
+``L_human,k(t)`` is the
 length of the polyline wrist → MCP → PIP → DIP → tip (flexion-invariant: the wrist → tip
 distance of the straightened finger) and ``L_robot,k`` the wrist → tip-site distance of the
 robot at the flat open pose (all finger joints 0).
@@ -37,14 +44,15 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from engine.config import RetargetConfig
-from engine.robots.xhand import (FINGERS, OPEN_POSE, XHAND_JOINTS, build_xhand,
-                                 finger_joint_names, wrist_joint_names, wrist_qpos)
+from engine.robots import WRIST_JOINTS, XHAND, Embodiment, wrist_qpos
+from engine.robots.xhand import FINGERS
 
-#: MediaPipe landmark indices of the fingertips, thumb to pinky (robot tip-site order).
-TIP_LANDMARKS = (4, 8, 12, 16, 20)
-#: Landmark chains wrist → MCP → PIP → DIP → tip of index..pinky (scale calibration).
-FINGER_CHAINS = ((0, 5, 6, 7, 8), (0, 9, 10, 11, 12), (0, 13, 14, 15, 16), (0, 17, 18, 19, 20))
-NQ = 18  # 6 wrist + 12 finger joints
+#: MediaPipe landmark indices of the XHand's fingertips, thumb to pinky (its tip-site
+#: order; another hand: ``Embodiment.tip_landmarks``).
+TIP_LANDMARKS = XHAND.tip_landmarks
+#: Landmark chains wrist → MCP → PIP → DIP → tip of index..pinky (the XHand's scale
+#: calibration; another hand: ``Embodiment.scale_chains``).
+FINGER_CHAINS = XHAND.scale_chains
 
 
 class RetargetError(ValueError):
@@ -55,10 +63,10 @@ class RetargetError(ValueError):
 class RetargetResult:
     """Retargeted trajectory of one hand. World frame, metres, radians.
 
-    ``q_ref`` [N,18]: 6 wrist joints (x, y, z, roll, pitch, yaw) then 12 finger joints
-    (``XHAND_JOINTS`` order). ``tip_pos_m`` / ``tip_target_m`` [N,5,3]: robot fingertip
-    sites and their targets (thumb..pinky); ``palm_pos_m`` [N,3]: robot palm site;
-    ``tip_err_m`` [N,5] = |tip − target|; ``wrist_rot_err_rad`` [N]: robot vs human wrist
+    ``q_ref`` [N,nq]: 6 wrist joints (x, y, z, roll, pitch, yaw) then the robot's finger
+    joints (``robot``'s order). ``tip_pos_m`` / ``tip_target_m`` [N,F,3]: robot fingertip
+    sites and their targets (the robot's ``fingers``, thumb first); ``palm_pos_m`` [N,3]:
+    robot palm site; ``tip_err_m`` [N,F] = |tip − target|; ``wrist_rot_err_rad`` [N]: robot vs human wrist
     orientation; ``scale``: human → robot; ``gaps``: interpolated runs (first, last) of
     frames (inclusive); ``tracked`` [N]: frames with a valid observation;
     ``collision_backoffs``: frames whose IK step was shortened to stay collision-free.
@@ -76,6 +84,7 @@ class RetargetResult:
     gaps: list[tuple[int, int]] = field(default_factory=list)
     tracked: np.ndarray | None = None
     collision_backoffs: int = 0
+    robot: str = "xhand"
 
 
 # ----------------------------------------------------------------------- the robot model
@@ -83,7 +92,7 @@ class RetargetResult:
 
 @dataclass
 class HandModel:
-    """A standalone XHand (no floor) for IK: model, names, geom pairs for self-collision."""
+    """A standalone robot hand (no floor) for IK: model, names, self-collision geom pairs."""
 
     side: str
     model: mujoco.MjModel
@@ -92,59 +101,53 @@ class HandModel:
     palm_site: str
     tip_sites: list[str]
     collision_pairs: list[tuple[list[str], list[str]]]
-    joint_lower: np.ndarray  # [18] (wrist: -inf)
-    joint_upper: np.ndarray  # [18] (wrist: +inf)
-    robot_finger_lengths_m: np.ndarray  # [4] wrist → tip at the flat pose, index..pinky
+    joint_lower: np.ndarray  # [nq] (wrist: -inf)
+    joint_upper: np.ndarray  # [nq] (wrist: +inf)
+    robot_finger_lengths_m: np.ndarray  # [S] wrist → tip at zero joints, scale_fingers
+    robot: Embodiment = XHAND
 
 
-def self_collision_pairs(prefix: str) -> list[tuple[list[str], list[str]]]:
+def self_collision_pairs(prefix: str, robot: Embodiment = XHAND
+                         ) -> list[tuple[list[str], list[str]]]:
     """Finger geom pairs kept apart by the IK (mink ``geom_pairs`` format)."""
-    g = lambda *names: [prefix + n for n in names]  # noqa: E731
-    thumb = g("thumb_proximal", "thumb_distal")
-    others = g("index_proximal", "index_distal", "middle_proximal", "middle_distal",
-               "ring_proximal", "ring_distal", "pinky_proximal", "pinky_distal")
-    pairs = [(thumb, others)]
-    distal = g("index_distal", "middle_distal", "ring_distal", "pinky_distal")
-    for a, b in zip(distal[:-1], distal[1:]):
-        pairs.append(([a], [b]))
-    pairs.append((distal + g("thumb_distal"), g("palm")))
-    return pairs
+    return robot.collision_pairs(prefix)
 
 
-def build_hand_model(side: str) -> HandModel:
-    """Compile a standalone XHand of ``side`` for retargeting (wrist at the world origin)."""
+def build_hand_model(side: str, robot: Embodiment = XHAND) -> HandModel:
+    """Compile a standalone ``robot`` hand of ``side`` for retargeting (wrist at the world
+    origin)."""
     if side not in ("left", "right"):
         raise RetargetError(f"side must be 'left' or 'right', got {side!r}")
     spec = mujoco.MjSpec()
-    names = build_xhand(spec, side=side, pos=(0.0, 0.0, 0.0), gravcomp=False)
+    names = robot.build(spec, side=side, pos=(0.0, 0.0, 0.0), gravcomp=False)
     model = spec.compile()
-    lower = np.full(NQ, -np.inf)
-    upper = np.full(NQ, np.inf)
-    for k, j in enumerate(XHAND_JOINTS):
-        lower[6 + k], upper[6 + k] = j.lower, j.upper
     data = mujoco.MjData(model)
-    mujoco.mj_kinematics(model, data)  # qpos0: wrist at origin, identity, fingers flat
-    tips = np.stack([data.site(s).xpos for s in names.tip_sites])
-    lengths = np.linalg.norm(tips[1:], axis=1)
+    mujoco.mj_kinematics(model, data)  # qpos0: wrist at origin, identity, fingers at 0
+    tips = {f: data.site(s).xpos.copy() for f, s in zip(robot.fingers, names.tip_sites)}
+    lengths = np.array([np.linalg.norm(tips[f]) for f in robot.scale_fingers])
     return HandModel(side, model, names.prefix, names.base, names.palm_site, names.tip_sites,
-                     self_collision_pairs(names.prefix), lower, upper, lengths)
+                     robot.collision_pairs(names.prefix), robot.lower, robot.upper, lengths,
+                     robot)
 
 
 # --------------------------------------------------------------------------- helpers
 
 
-def human_finger_lengths(keypoints: np.ndarray) -> np.ndarray:
-    """[...,4] polyline lengths wrist → MCP → PIP → DIP → tip of index..pinky (m)."""
+def human_finger_lengths(keypoints: np.ndarray,
+                         chains: tuple[tuple[int, ...], ...] = FINGER_CHAINS) -> np.ndarray:
+    """[...,S] polyline lengths wrist → MCP → PIP → DIP → tip of the landmark ``chains``
+    (default index..pinky) (m)."""
     out = []
-    for chain in FINGER_CHAINS:
+    for chain in chains:
         seg = np.diff(keypoints[..., list(chain), :], axis=-2)
         out.append(np.linalg.norm(seg, axis=-1).sum(-1))
     return np.stack(out, axis=-1)
 
 
 def calibrate_scale(keypoints: np.ndarray, tracked: np.ndarray, hand: HandModel) -> float:
-    """Median over tracked frames and index..pinky of L_robot / L_human (see module doc)."""
-    lengths = human_finger_lengths(keypoints[tracked])
+    """Median over tracked frames and the robot's scale fingers of L_robot / L_human (see
+    module doc)."""
+    lengths = human_finger_lengths(keypoints[tracked], hand.robot.scale_chains)
     ratios = hand.robot_finger_lengths_m[None, :] / np.maximum(lengths, 1e-6)
     return float(np.median(ratios))
 
@@ -251,14 +254,15 @@ def _back_off(conf: mink.Configuration, q_prev: np.ndarray, q_new: np.ndarray,
     """
     lo, hi = 0.0, 1.0
     q = q_new.copy()
+    f = slice(len(WRIST_JOINTS), len(q))  # the finger joints (the wrist comes first)
     for _ in range(steps):
         mid = 0.5 * (lo + hi)
-        q[6:] = q_prev[6:] + mid * (q_new[6:] - q_prev[6:])
+        q[f] = q_prev[f] + mid * (q_new[f] - q_prev[f])
         if _penetrating(conf, q):
             hi = mid
         else:
             lo = mid
-    q[6:] = q_prev[6:] + lo * (q_new[6:] - q_prev[6:])
+    q[f] = q_prev[f] + lo * (q_new[f] - q_prev[f])
     return q
 
 
@@ -267,8 +271,9 @@ def _back_off(conf: mink.Configuration, q_prev: np.ndarray, q_new: np.ndarray,
 
 def retarget_hand(keypoints: np.ndarray, wrist_pose: np.ndarray, confidence: np.ndarray,
                   side: str, cfg: RetargetConfig | None = None,
-                  hand: HandModel | None = None) -> RetargetResult:
-    """Retarget one human hand to the XHand.
+                  hand: HandModel | None = None,
+                  robot: Embodiment | None = None) -> RetargetResult:
+    """Retarget one human hand to ``robot`` (default: ``hand``'s robot, else the XHand).
 
     keypoints [N,21,3] (world, m, MediaPipe order), wrist_pose [N,4,4] ``T_world_wrist``
     (x distal, z dorsal), confidence [N] (−1 = missing). Returns a ``RetargetResult``.
@@ -283,9 +288,13 @@ def retarget_hand(keypoints: np.ndarray, wrist_pose: np.ndarray, confidence: np.
                             f" got {keypoints.shape}, {wrist_pose.shape}, {confidence.shape}")
     if n == 0:
         raise RetargetError(f"no tracked frames for the {side} hand")
-    hand = hand or build_hand_model(side)
+    hand = hand or build_hand_model(side, robot or XHAND)
     if hand.side != side:
         raise RetargetError(f"hand model is {hand.side!r}, asked for {side!r}")
+    if robot is not None and hand.robot.name != robot.name:
+        raise RetargetError(f"hand model is the {hand.robot.name}, asked for {robot.name}")
+    rob = hand.robot
+    fingers = rob.group("fingers")
     kp, W, tracked, gaps = fill_gaps(keypoints, wrist_pose, confidence, cfg.max_gap_frames,
                                      side)
     scale = calibrate_scale(kp, tracked, hand)
@@ -294,8 +303,8 @@ def retarget_hand(keypoints: np.ndarray, wrist_pose: np.ndarray, confidence: np.
     offset = np.eye(4)
     offset[:3, 3] = cfg.wrist_offset_m
     T_target = W @ offset  # T_world_robotwrist
-    rel = kp[:, list(TIP_LANDMARKS)] - W[:, None, :3, 3]
-    tips_hand = scale * np.einsum("nji,nkj->nki", W[:, :3, :3], rel)  # R^T (p - o), [N,5,3]
+    rel = kp[:, list(rob.tip_landmarks)] - W[:, None, :3, 3]
+    tips_hand = scale * np.einsum("nji,nkj->nki", W[:, :3, :3], rel)  # R^T (p - o), [N,F,3]
     tip_target_world = (np.einsum("nij,nkj->nki", T_target[:, :3, :3], tips_hand)
                         + T_target[:, None, :3, 3])
 
@@ -309,10 +318,10 @@ def retarget_hand(keypoints: np.ndarray, wrist_pose: np.ndarray, confidence: np.
                                         orientation_cost=0.0, lm_damping=1e-3)
                  for s in hand.tip_sites]
     posture_cost = np.zeros(model.nv)
-    posture_cost[6:] = cfg.posture_cost
+    posture_cost[fingers] = cfg.posture_cost
     posture = mink.PostureTask(model, cost=posture_cost)
     q_post = np.zeros(model.nq)
-    q_post[6:] = OPEN_POSE
+    q_post[fingers] = rob.open_q
     posture.set_target(q_post)
     tasks = [wrist_task, *tip_tasks] + ([posture] if cfg.posture_cost > 0 else [])
     limits = [mink.ConfigurationLimit(model),
@@ -321,18 +330,18 @@ def retarget_hand(keypoints: np.ndarray, wrist_pose: np.ndarray, confidence: np.
                   minimum_distance_from_collisions=cfg.collision_min_distance_m,
                   collision_detection_distance=cfg.collision_detection_distance_m)]
 
-    q_ref = np.zeros((n, NQ))
-    tip_pos = np.zeros((n, 5, 3))
+    q_ref = np.zeros((n, rob.nq))
+    tip_pos = np.zeros((n, len(rob.fingers), 3))
     palm_pos = np.zeros((n, 3))
     q = np.zeros(model.nq)
-    q[6:] = OPEN_POSE
+    q[fingers] = rob.open_q
     q_open = q.copy()  # collision-free start of the finger joints
     prev_wrist = None
     n_backoff = 0
     tip_ids = [model.site(s).id for s in hand.tip_sites]
     palm_id = model.site(hand.palm_site).id
     for t in range(n):
-        q[:6] = unwrapped_wrist_q(T_target[t], prev_wrist)
+        q[rob.group("wrist")] = unwrapped_wrist_q(T_target[t], prev_wrist)
         conf.update(q)
         wrist_task.set_target(mink.SE3.from_matrix(T_target[t]))
         for k, task in enumerate(tip_tasks):
@@ -345,16 +354,16 @@ def retarget_hand(keypoints: np.ndarray, wrist_pose: np.ndarray, confidence: np.
         if _penetrating(conf, q):  # fall back toward the last collision-free solution
             q = _back_off(conf, q_ref[t - 1] if t > 0 else q_open, q)
             n_backoff += 1
-        prev_wrist = q[:6].copy()
+        prev_wrist = q[rob.group("wrist")].copy()
         q_ref[t] = q
         conf.update(q)
         tip_pos[t] = conf.data.site_xpos[tip_ids]
         palm_pos[t] = conf.data.site_xpos[palm_id]
 
-    R_robot = Rotation.from_euler("XYZ", q_ref[:, 3:6]).as_matrix()  # = wrist_pose(q6)[1]
+    R_robot = Rotation.from_euler("XYZ", q_ref[:, rob.group("wrist_rot")]).as_matrix()
     return RetargetResult(
-        side=side, q_ref=q_ref,
-        joint_names=wrist_joint_names(hand.prefix) + finger_joint_names(hand.prefix),
+        side=side, q_ref=q_ref, robot=rob.name,
+        joint_names=rob.joint_names(side, hand.prefix),
         tip_pos_m=tip_pos, tip_target_m=tip_target_world, palm_pos_m=palm_pos,
         tip_err_m=np.linalg.norm(tip_pos - tip_target_world, axis=-1),
         wrist_rot_err_rad=rotation_angle(R_robot, W[:, :3, :3]), scale=scale,

@@ -32,24 +32,18 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from .base import BuiltHand, Embodiment, FingerJoint
+from .wrist import (WRIST_HINGE_ARMATURE, WRIST_HINGE_DAMPING, WRIST_HINGE_KP,  # noqa: F401
+                    WRIST_HINGE_TORQUE_NM, WRIST_JOINTS, WRIST_SLIDE_DAMPING, WRIST_SLIDE_FORCE_N,
+                    WRIST_SLIDE_KP, add_wrist_actuators, add_wrist_base, ctrl_from_qpos,
+                    position_actuator, wrist_joint_names, wrist_pose, wrist_qpos)
 
 # ----------------------------------------------------------------------------- joints
 
 
-@dataclass(frozen=True)
-class XHandJoint:
-    """One finger joint of the XHand: name (without prefix), range (rad), effort (N·m)."""
-
-    name: str
-    lower: float
-    upper: float
-    effort: float
-    finger: str
-
-    @property
-    def mid(self) -> float:
-        return 0.5 * (self.lower + self.upper)
+#: One finger joint of the XHand: name (without prefix), range (rad), effort (N·m).
+XHandJoint = FingerJoint
 
 
 _PROXIMAL_EFFORT_NM = 1.1
@@ -72,7 +66,6 @@ XHAND_JOINTS: tuple[XHandJoint, ...] = (
 )
 _JOINT = {j.name: j for j in XHAND_JOINTS}
 FINGERS = ("thumb", "index", "middle", "ring", "pinky")
-WRIST_JOINTS = ("wrist_x", "wrist_y", "wrist_z", "wrist_roll", "wrist_pitch", "wrist_yaw")
 
 # Named finger poses (rad, XHAND_JOINTS order).
 REST_POSE = np.zeros(12)  # flat hand, thumb sideways in the palm plane
@@ -83,13 +76,6 @@ HALF_CLOSED_POSE = np.array([1.25, 0.35, 0.4, 0.0, 0.9, 0.8, 0.95, 0.85, 1.0, 0.
 FINGER_KP = {"proximal": 3.0, "distal": 1.2}  # N·m/rad; effort saturates at ~0.35 rad error
 FINGER_DAMPING = {"proximal": 0.10, "distal": 0.05}  # N·m·s/rad (joint damping)
 FINGER_ARMATURE = {"proximal": 0.002, "distal": 0.001}  # kg·m² (reflected gear inertia)
-WRIST_SLIDE_KP = 1.0e4  # N/m
-WRIST_SLIDE_DAMPING = 100.0  # N·s/m
-WRIST_SLIDE_FORCE_N = 100.0
-WRIST_HINGE_KP = 300.0  # N·m/rad
-WRIST_HINGE_DAMPING = 3.0  # N·m·s/rad
-WRIST_HINGE_ARMATURE = 0.01  # kg·m² (stands in for the arm; keeps dt ≤ 5 ms stable)
-WRIST_HINGE_TORQUE_NM = 10.0
 
 # ------------------------------------------------------------------- collision setup
 # Bit layout shared with engine.synth (objects/table: contype 1, conaffinity 3; human hand:
@@ -136,11 +122,6 @@ def finger_joint_names(prefix: str = "right_") -> list[str]:
     return [prefix + j.name for j in XHAND_JOINTS]
 
 
-def wrist_joint_names(prefix: str = "right_") -> list[str]:
-    """The 6 floating-wrist joint names: x, y, z slides then roll, pitch, yaw hinges."""
-    return [prefix + n for n in WRIST_JOINTS]
-
-
 def actuator_names(prefix: str = "right_") -> list[str]:
     """The 18 actuator names of one hand in ctrl order: 6 wrist, then 12 finger."""
     return [n + "_act" for n in wrist_joint_names(prefix) + finger_joint_names(prefix)]
@@ -167,27 +148,6 @@ class XHandNames:
 
 
 # ------------------------------------------------------------------- wrist pose helpers
-
-
-def wrist_qpos(pos, rotmat) -> np.ndarray:
-    """Wrist joint values (x, y, z [m], roll, pitch, yaw [rad]) for ``T_world_wrist``."""
-    rpy = Rotation.from_matrix(np.asarray(rotmat, dtype=float)).as_euler("XYZ")
-    return np.concatenate([np.asarray(pos, dtype=float), rpy])
-
-
-def wrist_pose(q6) -> tuple[np.ndarray, np.ndarray]:
-    """``(position [m], R_world_wrist)`` from the six wrist joint values."""
-    q6 = np.asarray(q6, dtype=float)
-    return q6[:3].copy(), Rotation.from_euler("XYZ", q6[3:6]).as_matrix()
-
-
-def ctrl_from_qpos(model: mujoco.MjModel, qpos) -> np.ndarray:
-    """ctrl that holds ``qpos``: each joint actuator's target = its joint's value."""
-    ctrl = np.zeros(model.nu)
-    for i in range(model.nu):
-        if model.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_JOINT:
-            ctrl[i] = qpos[model.jnt_qposadr[model.actuator_trnid[i, 0]]]
-    return ctrl
 
 
 # ------------------------------------------------------------------------ building
@@ -259,27 +219,6 @@ def _finger_joint(body, prefix: str, name: str, axis, kind: str):
     return j
 
 
-def _position_actuator(spec, joint: str, kp: float, force: float, ctrlrange=None):
-    a = spec.add_actuator()
-    a.name = joint + "_act"
-    a.target = joint
-    a.trntype = mujoco.mjtTrn.mjTRN_JOINT
-    a.gaintype = mujoco.mjtGain.mjGAIN_FIXED
-    a.gainprm[0] = kp
-    a.biastype = mujoco.mjtBias.mjBIAS_AFFINE
-    a.biasprm[0] = 0.0
-    a.biasprm[1] = -kp
-    a.biasprm[2] = 0.0
-    a.forcerange = [-force, force]
-    a.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
-    if ctrlrange is None:
-        a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
-    else:
-        a.ctrlrange = list(ctrlrange)
-        a.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-    return a
-
-
 def build_xhand(spec: mujoco.MjSpec, side: str = "right", prefix: str | None = None,
                 pos=(0.0, 0.0, 0.3), gravcomp: bool = True) -> XHandNames:
     """Add one XHand on a floating wrist to ``spec``; returns its (prefixed) names.
@@ -298,25 +237,8 @@ def build_xhand(spec: mujoco.MjSpec, side: str = "right", prefix: str | None = N
     collision: list[str] = []
 
     # ---- floating wrist: slides along world axes, then roll / pitch / yaw hinges
-    base = spec.worldbody.add_body()
-    base.name = p + "base"
-    base.pos = list(pos)
+    base = add_wrist_base(spec, p, pos)
     bodies.append(base)
-    for k, name in enumerate(WRIST_JOINTS):
-        j = base.add_joint()
-        j.name = p + name
-        axis = np.zeros(3)
-        axis[k % 3] = 1.0
-        j.axis = axis
-        j.limited = mujoco.mjtLimited.mjLIMITED_FALSE
-        if k < 3:
-            j.type = mujoco.mjtJoint.mjJNT_SLIDE
-            j.ref = float(pos[k])  # qpos of a slide = world coordinate of the wrist
-            j.damping = [WRIST_SLIDE_DAMPING, 0.0, 0.0]
-        else:
-            j.type = mujoco.mjtJoint.mjJNT_HINGE
-            j.damping = [WRIST_HINGE_DAMPING, 0.0, 0.0]
-            j.armature = WRIST_HINGE_ARMATURE
 
     # ---- palm (box) and a visual wrist flange
     palm = _collision_geom(base, p + "palm", PALM_RGBA)
@@ -397,13 +319,10 @@ def build_xhand(spec: mujoco.MjSpec, side: str = "right", prefix: str | None = N
             b.gravcomp = 1.0
 
     # ---- actuators: wrist first, then fingers (ctrl order = qpos order)
-    for k, name in enumerate(WRIST_JOINTS):
-        slide = k < 3
-        _position_actuator(spec, p + name, WRIST_SLIDE_KP if slide else WRIST_HINGE_KP,
-                           WRIST_SLIDE_FORCE_N if slide else WRIST_HINGE_TORQUE_NM)
+    add_wrist_actuators(spec, p)
     for j in XHAND_JOINTS:
         kind = "proximal" if j.effort == _PROXIMAL_EFFORT_NM else "distal"
-        _position_actuator(spec, p + j.name, FINGER_KP[kind], j.effort, (j.lower, j.upper))
+        position_actuator(spec, p + j.name, FINGER_KP[kind], j.effort, (j.lower, j.upper))
 
     return XHandNames(side=side, prefix=p, base=p + "base",
                       wrist_joints=wrist_joint_names(p), finger_joints=finger_joint_names(p),
@@ -493,3 +412,41 @@ def look_at_camera(cam, eye, target, up=(0.0, 0.0, 1.0)) -> None:
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, np.column_stack([right, upv, back]).ravel())
     cam.quat = quat
+
+
+# ------------------------------------------------------------------ the embodiment
+
+
+def _build(spec: mujoco.MjSpec, side: str, prefix: str, pos: tuple[float, float, float],
+           gravcomp: bool) -> BuiltHand:
+    n = build_xhand(spec, side, prefix, pos=pos, gravcomp=gravcomp)
+    return BuiltHand(side=side, prefix=prefix, base=n.base,
+                     joints=n.wrist_joints + n.finger_joints, actuators=n.actuators,
+                     palm_site=n.palm_site, tip_sites=n.tip_sites,
+                     collision_geoms=n.collision_geoms)
+
+
+def _self_collision() -> tuple[tuple[tuple[str, ...], tuple[str, ...]], ...]:
+    """Finger geom pairs the retargeting IK keeps apart: the thumb vs the other fingers'
+    links, neighbouring distal links, distal links vs the palm."""
+    thumb = ("thumb_proximal", "thumb_distal")
+    others = tuple(f"{f}_{s}" for f in FINGERS[1:] for s in ("proximal", "distal"))
+    distal = tuple(f"{f}_distal" for f in FINGERS[1:])
+    pairs = [(thumb, others)]
+    pairs += [((a,), (b,)) for a, b in zip(distal[:-1], distal[1:])]
+    pairs.append((distal + ("thumb_distal",), ("palm",)))
+    return tuple(pairs)
+
+
+#: The XHand as the pipeline sees it (``robot.name: xhand``).
+XHAND = Embodiment(
+    name="xhand", robot_type="xhand_floating_wrist", finger_joints=XHAND_JOINTS,
+    fingers=FINGERS, tip_landmarks=(4, 8, 12, 16, 20),
+    scale_fingers=FINGERS[1:],
+    scale_chains=((0, 5, 6, 7, 8), (0, 9, 10, 11, 12), (0, 13, 14, 15, 16),
+                  (0, 17, 18, 19, 20)),
+    thumb_geoms=("thumb_proximal", "thumb_distal"),
+    other_geoms=tuple(f"{f}_{s}" for f in FINGERS[1:] for s in ("proximal", "distal")),
+    self_collision=_self_collision(), open_pose=tuple(float(v) for v in OPEN_POSE),
+    builder=_build,
+    description="our XHand model (12 DoF, capsules and boxes) on the floating wrist")

@@ -18,6 +18,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from engine.config import ObjectiveConfig
+from engine.robots import XHAND, Embodiment
 
 from .rollout import Trajectory
 
@@ -95,11 +96,13 @@ class Score:
 
 def score(traj: Trajectory, ctrl: np.ndarray, ref_pos: np.ndarray, ref_quat: np.ndarray,
           ref_ctrl: np.ndarray, z0: np.ndarray, lift: np.ndarray, prev_ctrl: np.ndarray,
-          cfg: ObjectiveConfig, symmetry: list[str] | None = None) -> Score:
+          cfg: ObjectiveConfig, symmetry: list[str] | None = None,
+          robot: Embodiment = XHAND) -> Score:
     """Score rollouts ``traj`` of controls ``ctrl`` [B,T,nu] against the window's object
     reference [T,K,·] and control reference ``ref_ctrl`` [T,nu]. ``z0`` [K]: the objects'
     initial heights (lift term for objects with ``lift``); ``prev_ctrl`` [nu]: the last
-    executed control (smoothness at the window's first step)."""
+    executed control (smoothness at the window's first step); ``robot``: whose joints
+    lead ``qpos`` (the mimic terms read its wrist and finger groups)."""
     C = cfg.c_threshold
     e, _, _ = tracking_error(traj.obj_pos, traj.obj_quat, ref_pos, ref_quat, cfg, symmetry)
     B, T = e.shape
@@ -111,16 +114,19 @@ def score(traj: Trajectory, ctrl: np.ndarray, ref_pos: np.ndarray, ref_quat: np.
     if lift.any() and cfg.lift_weight_per_m > 0:
         dz = traj.obj_pos[..., 2] - z0[None, None]
         r = r + cfg.lift_weight_per_m * (dz * lift[None, None]).sum(-1)
-    q = traj.qpos[..., :18]
+    g = robot.groups
+    pos, rot, fing = g["wrist_pos"], g["wrist_rot"], g["fingers"]
+    q = traj.qpos[..., :robot.nq]
     if cfg.mimic_pos_weight_per_m2 or cfg.mimic_joint_weight_per_rad2 or \
             cfg.mimic_rot_weight_per_rad2:
-        r = r - cfg.mimic_pos_weight_per_m2 * np.sum((q[..., :3] - ref_ctrl[None, :, :3]) ** 2, -1)
+        r = r - cfg.mimic_pos_weight_per_m2 * np.sum((q[..., pos] - ref_ctrl[None, :, pos]) ** 2,
+                                                     -1)
         r = r - cfg.mimic_joint_weight_per_rad2 * np.sum(
-            (q[..., 6:18] - ref_ctrl[None, :, 6:18]) ** 2, -1)
+            (q[..., fing] - ref_ctrl[None, :, fing]) ** 2, -1)
         if cfg.mimic_rot_weight_per_rad2:
-            Rq = Rotation.from_euler("XYZ", q[..., 3:6].reshape(-1, 3))
-            Rr = Rotation.from_euler("XYZ", np.broadcast_to(ref_ctrl[None, :, 3:6],
-                                                            q[..., 3:6].shape).reshape(-1, 3))
+            Rq = Rotation.from_euler("XYZ", q[..., rot].reshape(-1, 3))
+            Rr = Rotation.from_euler("XYZ", np.broadcast_to(ref_ctrl[None, :, rot],
+                                                            q[..., rot].shape).reshape(-1, 3))
             ang = (Rq.inv() * Rr).magnitude().reshape(B, T)
             r = r - cfg.mimic_rot_weight_per_rad2 * ang ** 2
     if cfg.smoothness_weight_per_rad2:

@@ -14,6 +14,7 @@ import numpy as np
 
 from engine.config import EngineConfig
 from engine.episode import read_episode
+from engine.robots import RobotError, get_robot
 
 from .scene import (Reference, SceneError, SimObject, SimScene, build_scene, classify_motion,
                     make_reference, transform_q)
@@ -56,6 +57,15 @@ def load_problem(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: st
             raise SceneError(f"{Path(retarget_dir) / 'retarget.npz'}: no {key!r} "
                              f"(hands in the episode: {ep.meta.hands})")
         q_world = ret[key]
+        # the robot retargeting chose (artifacts from before the robot was recorded: XHand)
+        robot_name = str(ret["robot"]) if "robot" in ret else "xhand"
+        try:
+            robot = get_robot(robot_name)
+        except RobotError as e:
+            raise SceneError(f"{Path(retarget_dir) / 'retarget.npz'}: {e}") from None
+        if q_world.ndim != 2 or q_world.shape[1] != robot.nq:
+            raise SceneError(f"{Path(retarget_dir) / 'retarget.npz'}: {key} has shape "
+                             f"{q_world.shape}; the {robot.name} has {robot.nq} joints")
         T_sw = twin["T_sim_world"]
         n = len(q_world)
         if max_steps is not None:
@@ -82,7 +92,7 @@ def load_problem(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: st
                          else (o.joint != "fixed" or o.name == ep.task_object))
         q_sim = transform_q(q_world[:n], T_sw)
         scene = build_scene(objs, float(twin["table_height_m"]), q_sim[0], ep.fps, cfg.sim,
-                            side)
+                            side, robot)
         ref = make_reference(objs, q_sim, cfg.solve.objective.lift_min_ref_m,
                              cfg.solve.objective.symmetry_tolerance_frac)
         return Problem(scene, ref, ep.id, ep.meta.task, side, T_sw)

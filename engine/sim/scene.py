@@ -1,4 +1,4 @@
-"""Scene assembly: the digital twin (table, objects) plus an XHand, built with MjSpec.
+"""Scene assembly: the digital twin (table, objects) plus a robot hand, built with MjSpec.
 
 Frames: everything here is in the simulator frame ("sim", see ``engine.twin.align``): z up,
 origin at the robot base on the floor, metres, radians. Object poses are ``T_sim_obj``.
@@ -11,9 +11,10 @@ joint along that line (``articulation: auto``: a drawer, a nail); anything else 
 free joint. Tracked objects (moving ones, or the task object) get pose sensors and
 finger–object contact sensors, the same in both rollout backends.
 
-Control: one control step per video frame, ``substeps`` physics steps each; the control
-vector is the 18 (per hand) position targets of ``engine.robots.xhand`` (wrist x, y, z,
-roll, pitch, yaw, then the 12 finger joints).
+The robot is any :class:`engine.robots.Embodiment` (default the XHand); it is built first,
+so its joints are the first ``robot.nq`` entries of ``qpos``. Control: one control step per
+video frame, ``substeps`` physics steps each; the control vector is the robot's ``nu``
+position targets (wrist x, y, z, roll, pitch, yaw, then its finger joints).
 """
 
 from __future__ import annotations
@@ -26,14 +27,12 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from engine.config import SimConfig
-from engine.robots.xhand import FINGERS, XHAND_JOINTS, build_xhand
+from engine.robots import XHAND, BuiltHand, Embodiment
 
 from .collision import convex_parts
 
 OBJECT_CONTYPE = 1
-OBJECT_CONAFFINITY = 1 | 4  # objects, table and the XHand (contype 4)
-THUMB_GEOMS = ("thumb_proximal", "thumb_distal")
-OTHER_GEOMS = tuple(f"{f}_{s}" for f in FINGERS[1:] for s in ("proximal", "distal"))
+OBJECT_CONAFFINITY = 1 | 4  # objects, table and the robot hand (contype 4)
 
 
 class SceneError(ValueError):
@@ -92,6 +91,8 @@ class SimScene:
     thumb_geoms: np.ndarray | None = None  # geom ids of the thumb links
     other_geoms: np.ndarray | None = None  # geom ids of the other fingers' links
     object_geoms: list[np.ndarray] = field(default_factory=list)  # per tracked object
+    robot: Embodiment = XHAND
+    hand: BuiltHand | None = None  # the built hand's (prefixed) names
 
     @property
     def nu(self) -> int:
@@ -247,11 +248,16 @@ def _contact_sensor(spec: mujoco.MjSpec, name: str, g1: str, g2: str) -> None:
 
 
 def build_scene(objects: list[SimObject], table_height_m: float, q0: np.ndarray,
-                fps: float, cfg: SimConfig | None = None, side: str = "right") -> SimScene:
+                fps: float, cfg: SimConfig | None = None, side: str = "right",
+                robot: Embodiment = XHAND) -> SimScene:
     """Compile the scene. ``objects`` carry their reference poses (sim frame) and
-    ``tracked`` flags (set ``joint`` via :func:`classify_motion` beforehand); ``q0`` [18]
-    the robot's initial joint values (wrist x, y, z, roll, pitch, yaw + 12 fingers)."""
+    ``tracked`` flags (set ``joint`` via :func:`classify_motion` beforehand); ``q0`` [nq]
+    the robot's initial joint values (wrist x, y, z, roll, pitch, yaw + its fingers)."""
     cfg = cfg or SimConfig()
+    q0 = np.asarray(q0, dtype=float)
+    if q0.shape != (robot.nq,):
+        raise SceneError(f"initial robot pose has shape {q0.shape}; the {robot.name} has "
+                         f"{robot.nq} joints")
     if not objects:
         raise SceneError("the twin has no objects with a pose: nothing to simulate")
     if not any(o.tracked for o in objects):
@@ -287,7 +293,7 @@ def build_scene(objects: list[SimObject], table_height_m: float, q0: np.ndarray,
     light.pos = [0.0, 0.0, 3.0]
     light.dir = [0.2, 0.1, -1.0]
     light.castshadow = False
-    names = build_xhand(spec, side, pos=(0.0, 0.0, 0.0), gravcomp=True)
+    names = robot.build(spec, side, pos=(0.0, 0.0, 0.0), gravcomp=True)
     if not cfg.robot_self_collision:
         for g in names.collision_geoms:
             spec.geom(g).conaffinity = OBJECT_CONTYPE  # objects only, not the other links
@@ -306,15 +312,16 @@ def build_scene(objects: list[SimObject], table_height_m: float, q0: np.ndarray,
                 s.objtype = mujoco.mjtObj.mjOBJ_XBODY
                 s.objname = o.name
     for name in tracked:
-        for group, geoms in (("thumb", THUMB_GEOMS), ("other", OTHER_GEOMS)):
+        for group, geoms in (("thumb", robot.thumb_geoms), ("other", robot.other_geoms)):
             for g in geoms:
                 for h in obj_geoms[name]:
                     _contact_sensor(spec, f"c_{group}_{g}_{h}", names.prefix + g, h)
     model = spec.compile()
     # objects that interpenetrate at the initial poses (a drawer in its cabinet, a nail in
     # its board) would explode apart: exclude those body pairs
+    nq = robot.nq  # the robot's joints come first in qpos
     qpos0 = model.qpos0.copy()
-    qpos0[:18] = q0
+    qpos0[:nq] = q0
     d = mujoco.MjData(model)
     d.qpos[:] = qpos0
     mujoco.mj_forward(model, d)
@@ -331,20 +338,19 @@ def build_scene(objects: list[SimObject], table_height_m: float, q0: np.ndarray,
             e.bodyname1, e.bodyname2 = model.body(b1).name, model.body(b2).name
         model = spec.compile()
         qpos0 = model.qpos0.copy()
-        qpos0[:18] = q0
+        qpos0[:nq] = q0
     low = np.full(model.nu, -np.inf)
     high = np.full(model.nu, np.inf)
-    for k, j in enumerate(XHAND_JOINTS):
-        low[6 + k], high[6 + k] = j.lower, j.upper
+    low[:robot.nu], high[:robot.nu] = robot.lower, robot.upper
     adr = model.sensor_adr
     sid = lambda n: model.sensor(n).id  # noqa: E731
     pos_s = np.array([adr[sid(f"{n}_pos")] for n in tracked])
     quat_s = np.array([adr[sid(f"{n}_quat")] for n in tracked])
     thumb, other = [], []
     for n in tracked:
-        thumb.append(np.array([adr[sid(f"c_thumb_{g}_{h}")] for g in THUMB_GEOMS
+        thumb.append(np.array([adr[sid(f"c_thumb_{g}_{h}")] for g in robot.thumb_geoms
                                for h in obj_geoms[n]]))
-        other.append(np.array([adr[sid(f"c_other_{g}_{h}")] for g in OTHER_GEOMS
+        other.append(np.array([adr[sid(f"c_other_{g}_{h}")] for g in robot.other_geoms
                                for h in obj_geoms[n]]))
     # the same model without the contact sensors, for MJX (it computes the flags from its
     # contact arrays: contact sensors multiply its compile time); pose sensors come first,
@@ -354,8 +360,8 @@ def build_scene(objects: list[SimObject], table_height_m: float, q0: np.ndarray,
             spec.delete(sen)
     model_nc = spec.compile()
     gid = lambda n: model.geom(n).id  # noqa: E731
-    thumb_g = np.array([gid(names.prefix + g) for g in THUMB_GEOMS])
-    other_g = np.array([gid(names.prefix + g) for g in OTHER_GEOMS])
+    thumb_g = np.array([gid(g) for g in robot.thumb_geom_names(names.prefix)])
+    other_g = np.array([gid(g) for g in robot.other_geom_names(names.prefix)])
     obj_g = [np.array([gid(h) for h in obj_geoms[n]]) for n in tracked]
     info = dict(objects={o.name: dict(joint=o.joint, tracked=o.tracked,
                                       hulls=len(obj_geoms[o.name]),
@@ -364,20 +370,21 @@ def build_scene(objects: list[SimObject], table_height_m: float, q0: np.ndarray,
                 excluded_pairs=[[model.body(a).name, model.body(b).name] for a, b in excluded],
                 timestep_s=float(model.opt.timestep), substeps=cfg.substeps,
                 table_height_m=float(table_height_m), ngeom=int(model.ngeom),
-                nsensor=int(model.nsensor))
+                nsensor=int(model.nsensor), robot=robot.name)
     return SimScene(model, side, float(fps), cfg.substeps, objects, tracked, qpos0, low, high,
-                    pos_s, quat_s, thumb, other, info, model_nc, thumb_g, other_g, obj_g)
+                    pos_s, quat_s, thumb, other, info, model_nc, thumb_g, other_g, obj_g,
+                    robot, names)
 
 
 def unwrap_wrist_angles(q: np.ndarray) -> np.ndarray:
-    """Make the wrist roll/pitch/yaw columns (3:6) of ``q`` [T,18] continuous in time."""
+    """Make the wrist roll/pitch/yaw columns (3:6) of ``q`` [T,nq] continuous in time."""
     q = q.copy()
     q[:, 3:6] = np.unwrap(q[:, 3:6], axis=0)
     return q
 
 
 def transform_q(q_world: np.ndarray, T_sim_world: np.ndarray) -> np.ndarray:
-    """Joint trajectory [T,18] with the wrist (x, y, z, XYZ-Euler) moved into the sim frame."""
+    """Joint trajectory [T,nq] with the wrist (x, y, z, XYZ-Euler) moved into the sim frame."""
     q = np.asarray(q_world, float).copy()
     R = Rotation.from_euler("XYZ", q[:, 3:6]).as_matrix()
     q[:, :3] = q[:, :3] @ T_sim_world[:3, :3].T + T_sim_world[:3, 3]
@@ -387,7 +394,7 @@ def transform_q(q_world: np.ndarray, T_sim_world: np.ndarray) -> np.ndarray:
 
 def make_reference(scene_objects: list[SimObject], q_sim: np.ndarray,
                    lift_min_m: float, symmetry_tol_frac: float = 0.03) -> Reference:
-    """The solver's reference from the objects (sim-frame poses) and ``q_sim`` [T,18];
+    """The solver's reference from the objects (sim-frame poses) and ``q_sim`` [T,nq];
     each tracked object's rotational symmetry from its mesh (``mesh_symmetry``)."""
     from engine.twin import mesh_symmetry
     tr = [o for o in scene_objects if o.tracked]

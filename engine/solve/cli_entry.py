@@ -1,8 +1,9 @@
 """Solve one episode and write its artifacts (for ``egoengine solve``).
 
 ``solve.npz`` (sim frame, metres, radians; T control steps, K tracked objects):
-``ctrl`` [T,18] executed position targets; ``wrist_pos_m`` [T,3], ``wrist_quat`` [T,4]
-(w, x, y, z) and ``finger_q_rad`` [T,12] of the robot after each step; ``object_names``
+``ctrl`` [T,nu] executed position targets; ``wrist_pos_m`` [T,3], ``wrist_quat`` [T,4]
+(w, x, y, z) and ``finger_q_rad`` [T,F] of the robot after each step; ``robot`` [] and
+``joint_names`` [nq] (the embodiment and its joints); ``object_names``
 [K]; ``object_pos_m`` [T,K,3], ``object_quat`` [T,K,4] simulated and ``ref_object_pos_m``
 / ``ref_object_quat`` the reference; ``tracking_error`` [T] (e_t, NaN after the episode
 ended); ``grip`` [T] bool (thumb + another finger on a tracked object); ``T_sim_world``
@@ -29,8 +30,9 @@ from .solver import Progress, SolveResult, rollout_batch, solve
 NPZ_NAME, JSON_NAME, PREVIEW_NAME = "solve.npz", "solve.json", "preview.mp4"
 
 
-def _wrist_quat(q6: np.ndarray) -> np.ndarray:
-    xyzw = Rotation.from_euler("XYZ", q6[:, 3:6]).as_quat()
+def _wrist_quat(wrist_rpy: np.ndarray) -> np.ndarray:
+    """[T,4] (w, x, y, z) from the wrist roll, pitch, yaw [T,3] (rad, intrinsic XYZ)."""
+    xyzw = Rotation.from_euler("XYZ", wrist_rpy).as_quat()
     return np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
 
 
@@ -39,17 +41,22 @@ def write_result(problem: Problem, res: SolveResult, out: Path, cfg: EngineConfi
     """Write ``solve.npz`` + ``solve.json`` into ``out``; returns the summary (``backend``:
     the rollout backend and device it ran on)."""
     out.mkdir(parents=True, exist_ok=True)
-    q = res.qpos[:, :18]
+    robot = problem.scene.robot
+    g = robot.groups
+    q = res.qpos[:, :robot.nq]
+    rpy = q[:, g["wrist_rot"]]
     ref = problem.reference
     np.savez_compressed(
-        out / NPZ_NAME, ctrl=res.ctrl, wrist_pos_m=q[:, :3],
-        wrist_quat=np.where(np.isfinite(q[:, 3:4]), _wrist_quat(np.nan_to_num(q)), np.nan),
-        finger_q_rad=q[:, 6:18], object_names=np.array(problem.scene.tracked),
+        out / NPZ_NAME, ctrl=res.ctrl, wrist_pos_m=q[:, g["wrist_pos"]],
+        wrist_quat=np.where(np.isfinite(rpy[:, :1]), _wrist_quat(np.nan_to_num(rpy)), np.nan),
+        finger_q_rad=q[:, g["fingers"]], object_names=np.array(problem.scene.tracked),
+        robot=np.array(robot.name), joint_names=np.array(robot.joint_names(problem.side)),
         object_pos_m=res.obj_pos, object_quat=res.obj_quat,
         ref_object_pos_m=ref.obj_pos[1:], ref_object_quat=ref.obj_quat[1:],
         tracking_error=res.e, grip=res.contact, T_sim_world=problem.T_sim_world,
         valid_steps=np.int64(res.metrics.tau), qpos=res.qpos)
     summary = dict(episode=problem.episode_id, task=problem.task, side=problem.side,
+                   robot=robot.name,
                    **res.summary(), scene=problem.scene.info, backend=backend,
                    config=cfg.solve.model_dump(mode="json"))
     (out / JSON_NAME).write_text(json.dumps(summary, indent=2) + "\n", "utf-8")

@@ -164,14 +164,14 @@ class ResidualPPO:
 
 def _observe(ctx, win, t: int, q: np.ndarray, qd: np.ndarray, obj_pos: np.ndarray,
              obj_quat: np.ndarray) -> np.ndarray:
-    """[B, obs] at window step t (before the step's action); q, qd [B, 18] robot joints
-    and velocities, obj_pos [B, K, 3], obj_quat [B, K, 4] of the tracked objects."""
+    """[B, obs] at window step t (before the step's action); q, qd [B, nq_robot] robot
+    joints and velocities, obj_pos [B, K, 3], obj_quat [B, K, 4] of the tracked objects."""
     B = q.shape[0]
     k = win.k0 + t
     nom = win.nominal[t]
     nxt = win.nominal[min(t + 1, win.w - 1)]
     return np.concatenate([
-        np.full((B, 1), t / win.w), q - nom[None, :18], 0.1 * qd,
+        np.full((B, 1), t / win.w), q - nom[None, :q.shape[1]], 0.1 * qd,
         (obj_pos - ctx.P[k][None]).reshape(B, -1), obj_quat.reshape(B, -1),
         np.broadcast_to(nxt - nom, (B, nom.size))], axis=1).astype(np.float32)
 
@@ -184,7 +184,7 @@ def train_window(ctx, win):
     sc, backend, n_dr = ctx.sc, ctx.backend, ctx.n_dr
     obj = ctx.cfg.objective
     C, w, nu = obj.c_threshold, win.w, win.nominal.shape[1]
-    nq = sc.model.nq
+    nq, nr = sc.model.nq, sc.robot.nq  # all joints; the robot's (first in qpos and qvel)
     B = cfg.envs
     var = np.arange(B) % n_dr
     s0 = win.states[var]
@@ -194,7 +194,7 @@ def train_window(ctx, win):
     sym = ctx.problem.reference.symmetry
 
     def robot(state):
-        return state[:, 1:19], state[:, 1 + nq:1 + nq + 18]
+        return state[:, 1:1 + nr], state[:, 1 + nq:1 + nq + nr]
 
     obs_size = _observe(ctx, win, 0, *robot(s0), p0, r0).shape[1]
     agent = ctx.rl_agent

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from engine.config import SolveConfig
+from engine.robots import Embodiment
 from engine.sim.objective import EpisodeMetrics, score, tracking_error, valid_steps
 from engine.sim.problem import Problem
 from engine.sim.rollout import RolloutBackend
@@ -68,10 +69,14 @@ class SolveResult:
         return d
 
 
-def _noise_sigma(nu: int, cfg: SolveConfig) -> np.ndarray:
+def _noise_sigma(robot: Embodiment, nu: int, cfg: SolveConfig) -> np.ndarray:
+    """[nu] MPC / RL noise std per control dimension, from the robot's groups."""
     m = cfg.mpc
-    one = np.array([m.noise_pos_m] * 3 + [m.noise_rot_rad] * 3 + [m.noise_joint_rad] * 12)
-    return np.tile(one, nu // 18)
+    if nu % robot.nu:
+        raise ValueError(f"{nu} controls are not a whole number of {robot.name} hands "
+                         f"({robot.nu} each)")
+    return robot.noise_sigma(m.noise_pos_m, m.noise_rot_rad, m.noise_joint_rad,
+                             hands=nu // robot.nu)
 
 
 def _knot_noise(rng: np.random.Generator, n: int, steps: int, knots: int,
@@ -183,14 +188,15 @@ class _Ctx:
         self.P, self.Q = ref.obj_pos[1:], ref.obj_quat[1:]
         self.z0 = ref.obj_pos[0, :, 2]
         self.n_dr = cfg.domain_randomization.rollouts
-        self.sigma = _noise_sigma(self.U_ref.shape[1], cfg)
+        self.sigma = _noise_sigma(self.sc.robot, self.U_ref.shape[1], cfg)
         self.rl_agent = None  # warm-started from window to window (RL mode)
 
     def score(self, traj, ctrl: np.ndarray, win: Window):
         k0, w = win.k0, win.w
         ref = self.problem.reference
         return score(traj, ctrl, self.P[k0:k0 + w], self.Q[k0:k0 + w], self.U_ref[k0:k0 + w],
-                     self.z0, ref.lift, win.prev, self.cfg.objective, ref.symmetry)
+                     self.z0, ref.lift, win.prev, self.cfg.objective, ref.symmetry,
+                     self.sc.robot)
 
 
 def plan_replay(ctx: _Ctx, win: Window) -> WindowPlan:
