@@ -15,8 +15,8 @@ from .hashing import (canonical_json, hash_array, hash_bytes, hash_file, hash_js
 
 _LAZY = {
     "ArtifactStore": "artifacts",
-    "DatasetStore": "store", "EpisodeInfo": "store", "EpisodeNotFoundError": "store",
-    "EpisodeReader": "store", "StoreError": "store", "FrameIndex": "frame_index",
+    "DatasetStore": "store", "EpisodeInfo": "reader", "EpisodeNotFoundError": "store",
+    "EpisodeReader": "reader", "StoreError": "store", "FrameIndex": "frame_index",
     "StoreFrameDataset": "torch_dataset",
 }
 

@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from .store import DatasetStore, EpisodeInfo, EpisodeReader
+from .reader import EpisodeInfo, EpisodeReader
+from .store import DatasetStore
 
 __all__ = ["FrameIndex"]
 
