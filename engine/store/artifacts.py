@@ -42,6 +42,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from .backends import fsync_dir, write_file_atomic
 from .hashing import to_jsonable
 
 __all__ = ["ARTIFACTS_DIR", "DEFAULT_CLEAN_GRACE_S", "MANIFEST", "ArtifactDir", "ArtifactStore"]
@@ -123,7 +124,7 @@ class ArtifactStore:
                 "created_at": datetime.now(UTC).isoformat(timespec="milliseconds"),
             }
             text = json.dumps(to_jsonable(manifest), indent=2, sort_keys=True, allow_nan=False)
-            _write_atomic(tmp / MANIFEST, (text + "\n").encode("utf-8"))
+            write_file_atomic(tmp / MANIFEST, (text + "\n").encode("utf-8"))
             handle.manifest = self._move_into_place(tmp, final, manifest)
         finally:
             if tmp.exists():
@@ -145,7 +146,7 @@ class ArtifactStore:
                 os.rename(final, final.parent / f"{_TMP_PREFIX}{final.name[:16]}-"
                           f"damaged-{uuid.uuid4().hex}")
                 continue
-            _fsync_dir(final.parent)
+            fsync_dir(final.parent)
             return manifest
         raise OSError(f"{final}: could not move the artifact into place")
 
@@ -200,31 +201,3 @@ def _hash_and_sync(folder: Path) -> dict[str, str]:
                 os.fsync(f.fileno())
             files[rel] = h.hexdigest()
     return files
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    """Write ``path`` via a temp file in the same folder, fsync and ``os.replace``."""
-    tmp = path.parent / f".{path.name}.{uuid.uuid4().hex}.tmp"
-    try:
-        with open(tmp, "xb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Make a rename in ``folder`` durable (best effort: not every platform allows it)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
