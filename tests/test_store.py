@@ -79,6 +79,10 @@ def test_round_trip(store: DatasetStore) -> None:
     assert r.provenance == ep["provenance"]
     assert r.attrs["complete"] is True and r.attrs["frames"] == T
     assert {"engine_version", "zarr_version", "pid"} <= set(r.attrs["writer"])
+    # written without robot_type / names (as every episode before them): not stored, None
+    assert not {"robot_type", "proprio_names", "action_names"} & set(r.attrs)
+    assert (r.robot_type, r.proprio_names, r.action_names) == (None, None, None)
+    assert (info.robot_type, info.proprio_names, info.action_names) == (None, None, None)
 
     record = json.loads((store.root / "commits" / "ep_1.json").read_text())
     assert record["attempt"] == attempt and record["frames"] == T
@@ -87,6 +91,8 @@ def test_round_trip(store: DatasetStore) -> None:
     assert info_dict["format"] == "egoengine-store" and info_dict["version"] == 1
     assert info_dict["num_episodes"] == 1 and info_dict["num_frames"] == T
     assert info_dict["episodes"][0]["id"] == "ep_1"
+    assert info_dict["episodes"][0]["robot_type"] is None
+    assert info_dict["episodes"][0]["proprio_names"] is None
     # no consolidated metadata anywhere
     assert "consolidated_metadata" not in (store.root / "zarr.json").read_text()
 
@@ -97,6 +103,50 @@ def test_optional_mask_absent_and_float64_inputs_cast(store: DatasetStore) -> No
     store.write_episode("ep_2", **ep)
     r = store.open_episode("ep_2")
     assert r.robot_visible_mask is None and r.proprio.dtype == np.float32
+
+
+PROPRIO_NAMES = [f"joint_{i}" for i in range(D)]
+ACTION_NAMES = [f"target_{i}" for i in range(A)]
+ROBOT = dict(robot_type="shadow_dexee", proprio_names=PROPRIO_NAMES, action_names=ACTION_NAMES)
+
+
+def test_robot_type_and_column_names_round_trip(store: DatasetStore) -> None:
+    store.write_episode("ep_r", **make_episode(1), robot_type="shadow_dexee",
+                        proprio_names=tuple(PROPRIO_NAMES), action_names=ACTION_NAMES)
+    [info] = store.episodes()
+    assert (info.robot_type, info.proprio_names, info.action_names) == (
+        "shadow_dexee", PROPRIO_NAMES, ACTION_NAMES)
+    r = store.open_episode("ep_r")
+    assert (r.robot_type, r.proprio_names, r.action_names) == (
+        "shadow_dexee", PROPRIO_NAMES, ACTION_NAMES)
+    assert r.attrs["proprio_names"] == PROPRIO_NAMES  # stored as a list in the group attrs
+    [row] = store.info()["episodes"]
+    assert (row["robot_type"], row["proprio_names"], row["action_names"]) == (
+        "shadow_dexee", PROPRIO_NAMES, ACTION_NAMES)
+    assert json.loads(json.dumps(row)) == row
+    # given alone, the others stay absent
+    store.write_episode("ep_s", **make_episode(2), robot_type="panda")
+    r = store.open_episode("ep_s")
+    assert (r.robot_type, r.proprio_names, r.action_names) == ("panda", None, None)
+
+
+def test_same_inputs_give_the_same_bytes(store: DatasetStore) -> None:
+    """Two writes of one episode: every array file and array metadata document is
+    byte-identical, the group attrs differ only in the attempt id, writer and clocks."""
+    first = store.write_episode("ep_d", **make_episode(3), **ROBOT)
+    second = store.write_episode("ep_d", **make_episode(3), **ROBOT)
+    a, b = (store.root / "attempts" / "ep_d" / x for x in (first, second))
+    files = sorted(str(p.relative_to(a)) for p in a.rglob("*") if p.is_file())
+    assert files == sorted(str(p.relative_to(b)) for p in b.rglob("*") if p.is_file())
+    assert "obs/rgb/c/0/0/0/0" in files and "obs/proprio/zarr.json" in files
+    for rel in files:
+        if rel != "zarr.json":
+            assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
+    volatile = {"attempt", "writer", "created_at", "created_unix", "completed_at"}
+    attrs_a, attrs_b = (
+        {k: v for k, v in json.loads((x / "zarr.json").read_text())["attributes"].items()
+         if k not in volatile} for x in (a, b))
+    assert attrs_a == attrs_b and attrs_a["action_names"] == ACTION_NAMES
 
 
 def test_store_root_checks(tmp_path: Path) -> None:
@@ -144,6 +194,14 @@ def test_store_root_checks(tmp_path: Path) -> None:
     (lambda e: e.update(task=""), "task"),
     (lambda e: e.update(metrics={"x": object()}), "metrics"),
     (lambda e: e.update(metrics={"x": float("nan")}), "metrics"),
+    (lambda e: e.update(robot_type=""), "robot_type"),
+    (lambda e: e.update(robot_type=7), "robot_type"),
+    (lambda e: e.update(proprio_names=PROPRIO_NAMES[:-1]), "proprio_names"),
+    (lambda e: e.update(proprio_names="joint_0"), "proprio_names"),
+    (lambda e: e.update(proprio_names=[*PROPRIO_NAMES[:-1], ""]), "proprio_names"),
+    (lambda e: e.update(action_names=[*ACTION_NAMES, "extra"]), "action_names"),
+    (lambda e: e.update(action_names=[*ACTION_NAMES[:-1], ACTION_NAMES[0]]), "action_names"),
+    (lambda e: e.update(action_names=[*ACTION_NAMES[:-1], 5]), "action_names"),
 ])
 def test_bad_inputs_name_the_argument(store: DatasetStore, change: Any, name: str) -> None:
     ep = make_episode(3)
@@ -152,6 +210,20 @@ def test_bad_inputs_name_the_argument(store: DatasetStore, change: Any, name: st
         store.write_episode("bad", **ep)
     assert store.episodes() == [] and not (store.root / "attempts").exists()
     assert not (store.root / "commits").exists()
+
+
+def test_column_name_errors_give_the_numbers(store: DatasetStore) -> None:
+    with pytest.raises(ValueError, match=rf"^proprio_names: {D - 1} names for {D} columns "
+                                         rf"of proprio \(proprio is \[T,{D}\]\)$"):
+        store.write_episode("bad", **make_episode(3), proprio_names=PROPRIO_NAMES[:-1])
+    with pytest.raises(ValueError, match=rf"^action_names: {A + 1} names for {A} columns "
+                                         "of action"):
+        store.write_episode("bad", **make_episode(3), action_names=[*ACTION_NAMES, "x"])
+    with pytest.raises(ValueError, match=r"^action_names: names must be distinct, "
+                                         r"\['target_0'\] repeated"):
+        store.write_episode("bad", **make_episode(3),
+                            action_names=[*ACTION_NAMES[:-1], "target_0"])
+    assert not (store.root / "attempts").exists()
 
 
 def test_bad_episode_id(store: DatasetStore) -> None:
@@ -415,12 +487,14 @@ def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
 
 def test_cli_store_info_and_gc(store: DatasetStore, tmp_path: Path) -> None:
     first = store.write_episode("ep_9", **make_episode(9))
-    store.write_episode("ep_9", **make_episode(9))
+    store.write_episode("ep_9", **make_episode(9), **ROBOT)
     r = run_cli("store", "info", str(store.root), "--json")
     assert r.returncode == 0, r.stderr
     info = json.loads(r.stdout)
     assert info["num_episodes"] == 1 and info["num_frames"] == T
     assert info["episodes"][0]["id"] == "ep_9" and info["episodes"][0]["sr"] == 1.0
+    assert info["episodes"][0]["robot_type"] == "shadow_dexee"
+    assert info["episodes"][0]["action_names"] == ACTION_NAMES
     r = run_cli("store", "info", str(store.root))
     assert r.returncode == 0 and "1 episodes, 5 frames" in r.stdout and "ep_9" in r.stdout
     r = run_cli("store", "gc", str(store.root), "--grace-s", "0")

@@ -16,7 +16,7 @@ import pytest
 
 from engine.store import store as store_mod
 from engine.store.store import DatasetStore, EpisodeNotFoundError, StoreError
-from tests.test_store import T, attempt_dirs, make_episode
+from tests.test_store import ROBOT, T, attempt_dirs, make_episode
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -44,8 +44,10 @@ def test_round_trip_recommit_gc_on_s3(s3_bucket: str) -> None:
     assert not store.has_episode("ep_2")
     with pytest.raises(EpisodeNotFoundError):
         store.open_episode("ep_2")
-    second = store.write_episode("ep_1", **make_episode(3, frames=T + 1))  # last wins
+    second = store.write_episode("ep_1", **make_episode(3, frames=T + 1), **ROBOT)  # last wins
     assert store.open_episode("ep_1").attempt == second and store.episodes()[0].frames == T + 1
+    assert store.episodes()[0].robot_type == ROBOT["robot_type"]
+    assert store.open_episode("ep_1").action_names == ROBOT["action_names"]
     assert store.gc() == []  # within the grace period
     assert sorted(store.gc(grace_s=0)) == sorted([f"ep_1/{first}", f"ep_2/{'0' * 32}"])
     assert attempt_dirs(store) == [f"ep_1/{second}"]
