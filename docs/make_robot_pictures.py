@@ -1,6 +1,6 @@
 """Render the XHand variants for docs/robots.md: open (left half) and half-closed (right half).
 
-Writes ``docs/img/xhand_{right,left,bimanual}.png`` (640×360 each). Offscreen MuJoCo
+Writes ``docs/images/xhand_{right,left,bimanual}.png`` (640×360 each). Offscreen MuJoCo
 (EGL when there is no display), shadows off, 3/4 view from the palm side with the hands
 upright (fingers up, palms toward the viewer).
 
@@ -28,7 +28,7 @@ from engine.robots.xhand import (
     xhand_spec,
 )
 
-OUT = Path(__file__).resolve().parent / "img"
+OUT = Path(__file__).resolve().parent / "images"
 WIDTH, HEIGHT = 640, 360
 # Hands upright: pitch −π/2 turns the fingers (+x) to world +z and the palm to world +x.
 UPRIGHT_RPY = (0.0, -np.pi / 2, 0.0)
