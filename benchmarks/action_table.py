@@ -12,7 +12,9 @@ over the successful episodes (every sample, iteration and DR copy counted).
 
 JSON: ``{mode: {sr, step, reward, cost, wall_s, window_wall_s, episodes, per_task: {task:
 {...}}},
-"episodes": [...], "meta": {...}}``. Extra ``key=value`` items are config overrides.
+"episodes": [...], "robot": name, "meta": {...}}``. Extra ``key=value`` items are config
+overrides; ``robot.name=leap`` solves for the LEAP hand (the suite case is retargeted to it
+on first use, ``suite.retarget_dir``).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.suite import TASKS, prepare_case  # noqa: E402
+from benchmarks.suite import TASKS, prepare_case, retarget_dir  # noqa: E402
 
 
 def _solve_case(case: str, modes: list[str], overrides: list[str], threads: int,
@@ -47,7 +49,7 @@ def _solve_case(case: str, modes: list[str], overrides: list[str], threads: int,
 
     cfg = load_config(config, [*overrides, f"solve.threads={threads}"])
     c = Path(case)
-    pb = load_problem(c / "episode", c / "twin", c / "retarget", cfg)
+    pb = load_problem(c / "episode", c / "twin", retarget_dir(c, cfg.robot.name), cfg)
     dr = cfg.solve.domain_randomization
     variants = make_variants(pb.scene, dr.rollouts, dr.mass_scale, dr.pair_margin_m,
                              seed=cfg.solve.mpc.seed)
@@ -60,7 +62,7 @@ def _solve_case(case: str, modes: list[str], overrides: list[str], threads: int,
         res = solve(pb, be, cfg.solve, mode=mode, checkpoint=ck)
         m = res.metrics.as_dict()
         # the solver's own clock (a resumed checkpoint carries the earlier attempts' time)
-        m.update(case=c.name, task=pb.task, mode=mode, wall_s=res.wall_s,
+        m.update(case=c.name, task=pb.task, mode=mode, robot=cfg.robot.name, wall_s=res.wall_s,
                  resumed_at=res.resumed_at,
                  chunks=len(res.chunks), backtracks=res.backtracks, chunk_log=_chunk_log(res))
         out.append(m)
@@ -138,6 +140,8 @@ def main(argv=None) -> int:
             if not (c / "done").is_file():
                 prepare_case(root, t, s, log=lambda m: print(m, flush=True))
             cases.append(str(c))
+    from engine.config import load_config
+    robot = load_config(a.config, a.overrides).robot.name
     threads = a.threads or max(1, (os.cpu_count() or 1) // a.jobs)
     t0 = time.perf_counter()
     rows: list[dict] = []
@@ -147,7 +151,8 @@ def main(argv=None) -> int:
         if Path(a.jsonl).is_file():
             names = {Path(c).name for c in cases}
             rows = [r for r in map(json.loads, Path(a.jsonl).read_text().splitlines())
-                    if r["case"] in names and r["mode"] in modes]
+                    if r["case"] in names and r["mode"] in modes
+                    and r.get("robot", "xhand") == robot]
             print(f"resuming: {len(rows)} episodes from {a.jsonl}", flush=True)
     done = {(r["case"], r["mode"]) for r in rows}
     n_resumed = len(rows)
@@ -172,6 +177,7 @@ def main(argv=None) -> int:
         out[mode]["per_task"] = {t: _aggregate([r for r in mr if r["task"] == t])
                                  for t in tasks if any(r["task"] == t for r in mr)}
     out["episodes"] = rows
+    out["robot"] = robot
     out["meta"] = dict(command=" ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
                        machine=f"{platform.node()} {platform.machine()} "
                                f"{os.cpu_count()} cores", python=platform.python_version(),

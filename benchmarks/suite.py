@@ -4,7 +4,8 @@
 with ``episode/`` (synthesised with given object poses, as a mocap dataset such as TACO
 has them: the paper's simulation-only setting), ``twin/`` and ``retarget/``. Finished
 cases (a ``done`` marker) are reused, so the suite is built once and shared by
-``action_table.py`` and ``rollout_throughput.py``.
+``action_table.py`` and ``rollout_throughput.py``. ``retarget/`` is the XHand's; another
+robot's retargeting goes to ``retarget_<robot>/``, made on first use (:func:`retarget_dir`).
 
     python benchmarks/suite.py --root benchmarks/.suite --seeds 5
 """
@@ -48,18 +49,37 @@ def prepare_case(root: Path, task: str, seed: int, width: int = 320, height: int
     return case
 
 
+def retarget_dir(case: str | Path, robot: str = "xhand", log=print) -> Path:
+    """The case's retarget folder for ``robot`` (``retarget/`` for the XHand,
+    ``retarget_<robot>/`` otherwise), retargeted now if it is missing."""
+    from engine.retarget.cli_entry import run_retarget
+    c = Path(case)
+    d = c / ("retarget" if robot == "xhand" else f"retarget_{robot}")
+    if not (d / "retarget.json").is_file():
+        t0 = time.perf_counter()
+        tmp = d.with_name(d.name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        run_retarget(c / "episode", tmp, validate=False, robot=robot)
+        shutil.rmtree(d, ignore_errors=True)
+        tmp.rename(d)
+        log(f"{c.name}: retargeted to the {robot} in {time.perf_counter() - t0:.1f} s")
+    return d
+
+
 def load_case(case: str | Path, cfg=None):
-    """The solver problem (engine.sim.Problem) of a suite case folder."""
+    """The solver problem (engine.sim.Problem) of a suite case folder (the robot of
+    ``cfg.robot``, default the XHand)."""
     from engine.sim import load_problem
     c = Path(case)
-    return load_problem(c / "episode", c / "twin", c / "retarget", cfg)
+    robot = cfg.robot.name if cfg is not None else "xhand"
+    return load_problem(c / "episode", c / "twin", retarget_dir(c, robot), cfg)
 
 
 def slim_copy(case: Path, dest: Path) -> None:
     """Copy what the solver needs (no videos, no depth, no ground-truth images) to
     ``dest``."""
     dest.mkdir(parents=True, exist_ok=True)
-    for sub in ("twin", "retarget"):
+    for sub in ["twin"] + sorted(p.name for p in case.glob("retarget*") if p.is_dir()):
         shutil.copytree(case / sub, dest / sub, dirs_exist_ok=True,
                         ignore=shutil.ignore_patterns("*.mp4"))
     for name in SLIM:
