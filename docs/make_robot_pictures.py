@@ -1,6 +1,7 @@
-"""Render the XHand variants for docs/robots.md: open (left half) and half-closed (right half).
+"""Render the robot hands for docs/robots.md: open (left half) and half-closed (right half).
 
-Writes ``docs/images/xhand_{right,left,bimanual}.png`` (640×360 each). Offscreen MuJoCo
+Writes ``docs/images/xhand_{right,left,bimanual}.png`` and ``docs/images/leap_right.png``
+(640×360 each). Offscreen MuJoCo
 (EGL when there is no display), shadows off, 3/4 view from the palm side with the hands
 upright (fingers up, palms toward the viewer).
 
@@ -74,8 +75,50 @@ def render_variant(variant: str) -> np.ndarray:
     return img
 
 
+def render_embodiment(name: str, side: str = "right") -> np.ndarray:
+    """Open | half-closed picture of any registered hand (``engine.robots``), upright."""
+    from engine.robots import get_robot
+    robot = get_robot(name)
+    spec = xhand_spec(side)  # the same floor, light and camera settings as the XHand's
+    for b in list(spec.worldbody.bodies):  # ... without the XHand itself
+        spec.delete(b)
+    for a in list(spec.actuators):
+        spec.delete(a)
+    for k in list(spec.keys):
+        spec.delete(k)
+    robot.build(spec, side, pos=(0.0, 0.0, 0.3), gravcomp=True)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    f = robot.group("fingers")
+    closed = np.clip(0.55 * robot.upper[f], robot.lower[f], robot.upper[f])
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.lookat[:] = (0.0, 0.0, 0.41)
+    cam.distance, cam.azimuth, cam.elevation = 0.5, 240.0 if side == "right" else 120.0, -22.0
+    halves = []
+    with mujoco.Renderer(model, HEIGHT, WIDTH // 2) as renderer:
+        for fingers in (robot.open_q, closed):
+            q = np.zeros(model.nq)
+            q[:3] = (0.0, 0.0, 0.3)
+            q[3:6] = UPRIGHT_RPY
+            q[f] = fingers
+            data.qpos[:] = q
+            mujoco.mj_kinematics(model, data)
+            mujoco.mj_camlight(model, data)
+            renderer.update_scene(data, cam)
+            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+            halves.append(renderer.render().copy())
+    img = np.concatenate(halves, axis=1)
+    img[:, WIDTH // 2 - 1: WIDTH // 2 + 1] = 255
+    return img
+
+
 def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
+    img = render_embodiment("leap")
+    path = OUT / "leap_right.png"
+    cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    print(f"{path}  {path.stat().st_size / 1024:.0f} KB")
     for variant in ("right", "left", "bimanual"):
         img = render_variant(variant)
         path = OUT / f"xhand_{variant}.png"
