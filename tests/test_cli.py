@@ -1,10 +1,12 @@
 """The ``egoengine`` command line: fail-fast argument checks (exit 2, one stderr line, nothing
-written), validate, config show, --version, and the synth wiring (with a stub generator)."""
+written), validate, config show, --version, the synth wiring (with a stub generator), and the
+command groups that plug in through entry points (convert)."""
 
 from __future__ import annotations
 
 import io
 import json
+import os
 import subprocess
 import sys
 import types
@@ -236,6 +238,57 @@ def test_version() -> None:
 def test_no_command_prints_help(capsys: pytest.CaptureFixture[str]) -> None:
     assert main([]) == 2
     assert "synth" in capsys.readouterr().err
+
+
+def test_convert_comes_from_flows() -> None:
+    """convert is a plug-in: engine.cli reads it from the installed entry points, else from
+    its fixed allowlist (KNOWN_PLUGINS) when the installed metadata predates the entry
+    point (an editable install not yet reinstalled); either way it is flows.cli's."""
+    import flows.cli
+    from engine.cli import KNOWN_PLUGINS, _plugins
+
+    assert KNOWN_PLUGINS == (("convert", "flows.cli:register"),)
+    [(name, value, register, why)] = [p for p in _plugins() if p[0] == "convert"]
+    assert (name, value, register, why) == ("convert", "flows.cli:register",
+                                            flows.cli.register, "")
+
+
+def test_entry_point_plugin(tmp_path: Path) -> None:
+    """A command group registered as an installed entry point (a .dist-info on sys.path)
+    becomes a command; one whose module is missing gives one error line and exit 1."""
+    (tmp_path / "hello_cmd.py").write_text(
+        "def register(sub):\n"
+        "    p = sub.add_parser('hello', help='say hello')\n"
+        "    p.add_argument('--name', default='world')\n"
+        "    p.set_defaults(func=lambda args: print(f'hello {args.name}') or 0)\n")
+    info = tmp_path / "hello_cmd-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: hello-cmd\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text("[egoengine.commands]\nhello = hello_cmd:register\n"
+                                           "gone = no_such_module:register\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(tmp_path), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    r = subprocess.run([sys.executable, "-m", "engine.cli", "hello", "--name", "ego"],
+                       cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
+    assert (r.returncode, r.stdout) == (0, "hello ego\n"), r.stderr
+    r = subprocess.run([sys.executable, "-m", "engine.cli", "gone", "x", "--y"], cwd=REPO,
+                       env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and r.stdout == ""
+    line = one_line(r.stderr)
+    assert "the gone command is not available" in line and "no_such_module" in line
+
+
+def test_convert_without_flows_is_one_error() -> None:
+    """engine installed without flows (or Prefect): ``egoengine convert`` says so, exit 1."""
+    code = ("import sys; sys.modules['flows'] = None  # makes `import flows` fail\n"
+            "from engine.cli import main\n"
+            "raise SystemExit(main(['convert', 'ep', '--store', 'st', '--json']))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 1 and r.stdout == ""
+    line = one_line(r.stderr)
+    assert line.startswith("egoengine convert: error: the convert command is not available")
+    assert "flows.cli:register" in line
 
 
 def test_every_command_checks_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

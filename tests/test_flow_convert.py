@@ -7,6 +7,7 @@ Two tiny synthetic episodes are made once per module; each test works on copies.
 
 from __future__ import annotations
 
+import io
 import json
 import shutil
 import subprocess
@@ -219,11 +220,17 @@ def test_cli_convert(sources: dict[str, Path], tmp_path: Path,
     rows = {r["episode"]: r for r in json.loads(out)}
     assert rows["mustard_seed0"]["status"] == "ok" and rows["broken"]["status"] == "failed"
     assert f"egoengine convert: {broken}: ingest: EpisodeError" in err and "hands.npz" in err
-    assert "[convert: stages] 6/12" in err  # the stage bar (7 of 12 run: ingest fails)
+    # the stage bar, from the task runs' states in Prefect's API: 7 of 12 finish (ingest
+    # fails, the rest of that chain stays NotReady), one line each (stderr is not a TTY)
+    assert bar_lines(err) == ({f"{s}[good] Completed" for s in STAGES}
+                              | {"ingest[broken] Failed"})
+    assert progress_lines(err)[-1].startswith("[convert] 7/12 stages: ")
     assert main(["convert", str(good), "--store", str(store), "synth.fps=15", *FAST]) == 0
-    out, _ = capsys.readouterr()
+    out, err = capsys.readouterr()
     assert out.splitlines()[1].split()[:2] == ["mustard_seed0", "cached"]
     assert all(f"{s}=Cached" in out for s in STAGES)
+    assert bar_lines(err) == {f"{s}[good] Cached" for s in STAGES}
+    assert progress_lines(err)[-1].startswith("[convert] 6/6 stages: ")
     # usage errors: exit 2 before anything runs
     assert main(["convert", str(tmp_path / "nope"), "--store", str(store)]) == 2
     assert "does not exist" in capsys.readouterr().err
@@ -231,6 +238,80 @@ def test_cli_convert(sources: dict[str, Path], tmp_path: Path,
     assert "unknown key" in capsys.readouterr().err
     assert main(["convert", str(good), "--store", "s3://bucket/ds"]) == 2
     assert "is a URL: give --work DIR" in capsys.readouterr().err
+
+
+def progress_lines(err: str) -> list[str]:
+    """The stage bar's lines in a command's stderr (Prefect's log lines are there too)."""
+    return [line for line in err.splitlines() if line.startswith("[convert] ")]
+
+
+def bar_lines(err: str) -> set[str]:
+    """``{"<stage>[<episode>] <state>"}`` of the stage bar's lines (one per finished stage)."""
+    lines = progress_lines(err)
+    found = {line.split(": ", 1)[1].rsplit(" (", 1)[0] for line in lines}
+    assert len(found) == len(lines), lines  # no stage reported twice
+    return found
+
+
+@pytest.mark.slow
+def test_cli_convert_progress_on_dask(sources: dict[str, Path], tmp_path: Path,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
+    """``--dask``: the stage tasks run in Dask worker processes, report their states to the
+    same API, and the bar reads them there as it does for threads (about 2 min here)."""
+    ep = copy(sources["hammer"], tmp_path / "ep")
+    assert main(["convert", str(ep), "--store", str(tmp_path / "store"), "--dask", "2",
+                 "--retries", "0", *FAST]) == 0
+    out, err = capsys.readouterr()
+    assert bar_lines(err) == {f"{s}[ep] Completed" for s in STAGES}
+    assert progress_lines(err)[-1].startswith("[convert] 6/6 stages: commit[ep] Completed")
+    assert out.splitlines()[1].split()[:2] == ["hammer_seed1", "ok"]
+
+
+def test_stage_bar_reads_task_run_states() -> None:
+    """The bar counts task runs in a final state (Completed, Cached, Failed), once each, per
+    stage and per episode; on a terminal it redraws one line."""
+    from uuid import uuid4
+
+    from prefect.client.schemas.objects import TaskRun
+    from prefect.states import Completed, Failed, Pending, Running
+
+    from flows.progress import StageBar, state_counts
+
+    flow_run = uuid4()
+
+    def run(name: str, state: Any) -> TaskRun:
+        return TaskRun(name=name, task_key=name, dynamic_key="0", flow_run_id=flow_run,
+                       state=state)
+
+    a_ingest, b_ingest = run("ingest[a]", Running()), run("ingest[b]", Failed())
+    waiting = run("twin-1", Pending(name="NotReady"))
+    stream = io.StringIO()
+    bar = StageBar(["ingest", "twin"], episodes=2, stream=stream)
+    bar.update([a_ingest, b_ingest, waiting])
+    a_ingest.state = Completed()
+    a_twin = run("twin[a]", Completed(name="Cached"))  # as Prefect marks a cache hit
+    bar.update([a_ingest, b_ingest, waiting, a_twin])
+    bar.update([a_ingest, b_ingest, waiting, a_twin])  # nothing new: nothing written
+    bar.close()
+    assert stream.getvalue().splitlines() == [
+        "[convert] 1/4 stages: ingest[b] Failed (b: 1/2)",
+        "[convert] 2/4 stages: ingest[a] Completed (a: 1/2)",
+        "[convert] 3/4 stages: twin[a] Cached (a: 2/2)"]
+    assert state_counts([a_ingest, b_ingest, waiting, a_twin]) == {
+        ("ingest", "Completed"): 1, ("ingest", "Failed"): 1, ("twin", "NotReady"): 1,
+        ("twin", "Cached"): 1}
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    tty = Tty()
+    bar = StageBar(["ingest", "twin"], episodes=2, stream=tty)
+    bar.update([b_ingest])
+    bar.update([b_ingest, a_ingest, a_twin])
+    bar.close()
+    assert tty.getvalue() == ("\r[convert] 1/4 stages (ingest 1/2, twin 0/2)"
+                              "\r[convert] 3/4 stages (ingest 2/2, twin 1/2)\n")
 
 
 def test_a_downstream_stage_drops_into_the_chain(sources: dict[str, Path],
@@ -271,13 +352,24 @@ def test_a_downstream_stage_drops_into_the_chain(sources: dict[str, Path],
 
 
 def test_engine_and_cli_import_without_prefect() -> None:
-    code = ("import sys, engine.cli, engine.pipeline, engine.store.artifacts; "
-            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('prefect', 'flows', "
-            "'tasks')))")
+    """engine, the CLI package and every module of it import neither Prefect nor flows /
+    tasks; building the parser imports the convert plug-in (flows.cli), still no Prefect."""
+    code = ("import importlib, pkgutil, sys, engine.cli, engine.pipeline, engine.store.artifacts\n"
+            "names = [m.name for m in pkgutil.iter_modules(engine.cli.__path__, 'engine.cli.')]\n"
+            "for name in names: importlib.import_module(name)\n"
+            "def loaded(*top): return sorted(m for m in sys.modules if m.split('.')[0] in top)\n"
+            "print(' '.join(sorted(names)))\n"
+            "print(loaded('prefect', 'flows', 'tasks'))\n"
+            "parser = engine.cli.build_parser()\n"
+            "print(loaded('prefect', 'tasks'), 'convert' in parser.format_help())")
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
                        text=True, timeout=120)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "[]"
+    names, before, after = r.stdout.strip().splitlines()
+    assert {f"engine.cli.{m}" for m in ("__main__", "config", "episode", "report", "stages",
+                                        "store")} <= set(names.split())
+    assert before == "[]"
+    assert after == "[] True"
 
 
 def test_kill9_mid_conversion_then_resume(sources: dict[str, Path], tmp_path: Path) -> None:
