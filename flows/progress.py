@@ -122,9 +122,6 @@ class TaskRunWatcher:
     and passes each complete list to ``on_update``. The flow run is the one that enters
     Running with :meth:`hook` among its ``on_running`` hooks."""
 
-    #: task runs per API request (the server's default limit is 200)
-    PAGE = 200
-
     def __init__(self, on_update: Callable[[list[TaskRun]], None],
                  interval_s: float = 0.5) -> None:
         self.on_update, self.interval_s = on_update, interval_s
@@ -185,15 +182,14 @@ class TaskRunWatcher:
             self.error = f"{type(e).__name__}: {e}"
 
     def read(self, client: SyncPrefectClient) -> list[TaskRun]:
-        """Every task run of the flow run (paged)."""
+        """Every task run of the flow run, page by page (pages of the server's own limit,
+        PREFECT_SERVER_API_DEFAULT_LIMIT: asking for more is an error)."""
         assert self.flow_run_id is not None
         where = TaskRunFilter(flow_run_id=TaskRunFilterFlowRunId(any_=[self.flow_run_id]))
         runs: dict[UUID, TaskRun] = {}  # by id: a run created mid-read may shift a page
         offset = 0
-        while True:
-            page = client.read_task_runs(task_run_filter=where, sort=TaskRunSort.ID_DESC,
-                                         limit=self.PAGE, offset=offset)
+        while page := client.read_task_runs(task_run_filter=where, sort=TaskRunSort.ID_DESC,
+                                            offset=offset):
             runs.update((r.id, r) for r in page)
             offset += len(page)
-            if len(page) < self.PAGE:
-                return list(runs.values())
+        return list(runs.values())

@@ -314,6 +314,33 @@ def test_stage_bar_reads_task_run_states() -> None:
                               "\r[convert] 3/4 stages (ingest 2/2, twin 1/2)\n")
 
 
+def test_watcher_reads_every_task_run_page_by_page() -> None:
+    """The watcher polls a flow run's task runs from the API in a background thread, from
+    the moment the run starts: all of them, over pages of the server's limit (200)."""
+    from prefect import task
+
+    from flows.progress import TaskRunWatcher
+
+    @task
+    def square(i: int) -> int:
+        return i * i
+
+    polls: list[list[Any]] = []
+    watcher = TaskRunWatcher(polls.append, interval_s=0.2)
+
+    @flow(on_running=[watcher.hook()])
+    def squares(n: int) -> list[int]:
+        return [f.result() for f in square.map(range(n))]
+
+    assert squares(205) == [i * i for i in range(205)]
+    # the API records the 205 final states from events, a while after the burst here
+    watcher.stop(until=lambda runs: sum(bool(r.state and r.state.is_final())
+                                        for r in runs) == 205, timeout_s=180)
+    assert watcher.error is None and watcher.flow_run_id is not None
+    assert len(polls[-1]) == 205 and all(r.state.is_completed() for r in polls[-1])
+    assert all(r.flow_run_id == watcher.flow_run_id for r in polls[-1])
+
+
 def test_a_downstream_stage_drops_into_the_chain(sources: dict[str, Path],
                                                  tmp_path: Path) -> None:
     """How later stages join: a Stage, ``stage_task(stage)``, one entry in the chain.
