@@ -19,7 +19,7 @@ def register(sub: SubParsers) -> None:
     """Add ``twin``, ``retarget``, ``solve`` and ``render`` to the subparsers ``sub``."""
     for name, helptext in (("twin", "build the digital twin of an episode (depth, masks, "
                                      "object poses, alignment)"),
-                           ("retarget", "retarget the human hand(s) of an episode to the XHand")):
+                           ("retarget", "retarget the human hand(s) of an episode to the robot hand (robot.name)")):
         p = sub.add_parser(name, help=helptext, description=helptext[0].upper() + helptext[1:]
                            + ". Writes the stage artifacts documented in docs/formats.md.")
         p.add_argument("episode", metavar="EPISODE", help="episode folder")
