@@ -16,6 +16,7 @@ from engine.retarget.cli_entry import run_retarget
 from engine.sim import CPURollout, SceneError, load_problem
 from engine.solve import solve
 from engine.solve.cli_entry import run_solve
+from engine.solve.replay import plan_replay
 from engine.synth.generate import synthesize
 from engine.twin import build_twin, write_twin
 
@@ -327,6 +328,16 @@ def test_killed_solve_resumes_at_its_last_chunk(tmp_path) -> None:
         np.testing.assert_array_equal(za["object_pos_m"], zb["object_pos_m"])
 
 
+def _use_planners(monkeypatch, fns: dict) -> None:
+    """Replace the registered planners of these modes (for this test only) by functions
+    ``fn(ctx, win) -> WindowPlan``; their places in the adaptive ladder stay."""
+    from engine.solve import types as T
+
+    for name, fn in fns.items():
+        assert name in T.PLANNERS
+        monkeypatch.setitem(T.PLANNERS, name, T.FunctionPlanner(name, fn))
+
+
 def test_adaptive_backtracks_one_chunk_up_the_ladder(case, monkeypatch) -> None:
     """A chunk no mode can make feasible after a Replay commit sends the search back: the
     previous chunk is redone from its start with MPC, then the failing chunk passes. The
@@ -340,7 +351,7 @@ def test_adaptive_backtracks_one_chunk_up_the_ladder(case, monkeypatch) -> None:
 
     def fake(mode):
         def plan(ctx, win):
-            p = S.plan_replay(ctx, win)
+            p = plan_replay(ctx, win)
             calls.append((mode, win.k0))
             if win.k0 == 0:
                 ok = True
@@ -350,7 +361,7 @@ def test_adaptive_backtracks_one_chunk_up_the_ladder(case, monkeypatch) -> None:
             p.mode, p.feasible, p.tau = mode, ok, (win.w if ok else 5)
             return p
         return plan
-    monkeypatch.setattr(S, "PLANNERS", {m: fake(m) for m in ("replay", "mpc", "rl")})
+    _use_planners(monkeypatch, {m: fake(m) for m in ("replay", "mpc", "rl")})
     n0 = be.steps_simulated
     res = S.solve(pb, be, cfg.solve, mode="adaptive")
     assert calls == [("replay", 0), ("replay", 20), ("mpc", 20), ("rl", 20), ("mpc", 0),
@@ -378,7 +389,7 @@ def test_adaptive_retries_a_chunk_already_at_rl_with_new_draws(case, monkeypatch
 
         def fake(mode):
             def plan(ctx, win):
-                p = S.plan_replay(ctx, win)
+                p = plan_replay(ctx, win)
                 calls.append((mode, win.k0))
                 rng_at.append(float(ctx.rng.random()))  # the draws a planner would see
                 if win.k0 == 0:
@@ -390,7 +401,7 @@ def test_adaptive_retries_a_chunk_already_at_rl_with_new_draws(case, monkeypatch
                 p.mode, p.feasible, p.tau = mode, ok, (win.w if ok else 5)
                 return p
             return plan
-        monkeypatch.setattr(S, "PLANNERS", {m: fake(m) for m in ("replay", "mpc", "rl")})
+        _use_planners(monkeypatch, {m: fake(m) for m in ("replay", "mpc", "rl")})
         res = S.solve(pb, be, cfg.solve, mode="adaptive")
         first = [("replay", 0), ("mpc", 0), ("rl", 0), ("replay", 20), ("mpc", 20), ("rl", 20)]
         if retries == 0:
@@ -417,7 +428,7 @@ def test_one_mode_mpc_retries_the_previous_chunk_with_new_draws(case, monkeypatc
         calls, draws, first_plans = [], [], []
 
         def plan(ctx, win):
-            p = S.plan_replay(ctx, win)
+            p = plan_replay(ctx, win)
             calls.append(win.k0)
             draws.append(float(ctx.rng.random()))
             if win.k0 == 0:
@@ -427,7 +438,7 @@ def test_one_mode_mpc_retries_the_previous_chunk_with_new_draws(case, monkeypatc
                 ok = len(first_plans) >= 3
             p.mode, p.feasible, p.tau = "mpc", ok, (win.w if ok else 5)
             return p
-        monkeypatch.setattr(S, "PLANNERS", {"mpc": plan})
+        _use_planners(monkeypatch, {"mpc": plan})
         res = S.solve(pb, be, cfg.solve, mode="mpc")
         if retries == 0:
             assert calls == [0, 20] and res.metrics.tau < STEPS and res.backtracks == 0
@@ -444,12 +455,12 @@ def test_one_mode_mpc_retries_the_previous_chunk_with_new_draws(case, monkeypatc
     be, calls = CPURollout(pb.scene, threads=1), []
 
     def late(ctx, win):
-        p = S.plan_replay(ctx, win)
+        p = plan_replay(ctx, win)
         calls.append(win.k0)
         ok = win.k0 != 20
         p.mode, p.feasible, p.tau = "mpc", ok, (win.w if ok else 25)
         return p
-    monkeypatch.setattr(S, "PLANNERS", {"mpc": late})
+    _use_planners(monkeypatch, {"mpc": late})
     res = S.solve(pb, be, cfg.solve, mode="mpc")
     assert calls == [0, 20, 40] and res.backtracks == 0 and res.metrics.tau == 60
     be.close()
@@ -471,12 +482,12 @@ def test_one_mode_rl_retries_with_a_fresh_agent(case, monkeypatch) -> None:
         if ctx.rl_agent is None:
             ctx.rl_agent = ResidualPPO(4, 2, RLConfig(hidden=(4, 4), seed=7))
         agents.append(ctx.rl_agent)
-        p = S.plan_replay(ctx, win)
+        p = plan_replay(ctx, win)
         calls.append(win.k0)
         ok = win.k0 == 0 or ctx.rl_agent.cfg.seed == 8  # only after the restart
         p.mode, p.feasible, p.tau = "rl", ok, (win.w if ok else 5)
         return p
-    monkeypatch.setattr(S, "PLANNERS", {"rl": plan})
+    _use_planners(monkeypatch, {"rl": plan})
     res = S.solve(pb, be, cfg.solve, mode="rl")
     assert calls == [0, 20, 0, 20] and res.backtracks == 1 and res.metrics.tau == STEPS
     assert agents[0] is agents[1] and agents[2] is not agents[0]
@@ -486,20 +497,44 @@ def test_one_mode_rl_retries_with_a_fresh_agent(case, monkeypatch) -> None:
     be.close()
 
 
-def test_rl_agent_state_round_trips() -> None:
-    """What a chunk checkpoint stores of the RL agent restores the same policy and key."""
-    import pickle
-
+def test_rl_agent_state_round_trips(tmp_path) -> None:
+    """What a chunk checkpoint stores of the RL agent (named arrays in an npz, read back
+    without pickle, + JSON) restores the same policy and key; a state whose arrays do not
+    fit a freshly built agent of its sizes is refused."""
     from engine.config import RLConfig
     from engine.solve.rl import ResidualPPO
+    from engine.solve.types import AgentState
 
-    a = ResidualPPO(10, 4, RLConfig(hidden=(8, 8), seed=3))
-    x = np.random.default_rng(0).random((3, 10)).astype(np.float32)
-    b = ResidualPPO.from_state(pickle.loads(pickle.dumps(a.state())))
-    ua, _ = a.act(x)  # sampled: the restored PRNG key draws the same noise
-    ub, _ = b.act(x)
-    np.testing.assert_array_equal(ua, ub)
-    assert b.cfg == a.cfg
+    def through_npz(agent: ResidualPPO) -> AgentState:
+        arrays, meta = agent.state().to_arrays("agent_")
+        assert all(v.dtype != object for v in arrays.values())
+        np.savez(tmp_path / "a.npz", **arrays)
+        with np.load(tmp_path / "a.npz", allow_pickle=False) as z:
+            return AgentState.from_arrays(z, json.loads(json.dumps(meta)), "agent_")
+
+    a = ResidualPPO(10, 4, RLConfig(hidden=(8, 8), seed=3, epochs=1, minibatches=1))
+    rng = np.random.default_rng(0)
+    x = rng.random((3, 10)).astype(np.float32)
+    for trained in (False, True):
+        if trained:  # one PPO update: the normaliser, optimiser state and key move on
+            B, T = 4, 2
+            obs = rng.random((B, T, 10)).astype(np.float32)
+            act, ex = a.act(obs.reshape(B * T, 10))
+            ex = {k: np.asarray(ex[k]).reshape(B, T, *np.shape(ex[k])[1:])
+                  for k in ("log_prob", "raw_action", "distribution_params")}
+            a.update(obs, act.reshape(B, T, 4), np.ones((B, T), np.float32),
+                     np.ones((B, T), np.float32), np.zeros((B, T), np.float32), obs, ex)
+        st = through_npz(a)
+        b = ResidualPPO.from_state(st)
+        ua, _ = a.act(x)  # sampled: the restored PRNG key draws the same noise
+        ub, _ = b.act(x)
+        np.testing.assert_array_equal(ua, ub)
+        np.testing.assert_array_equal(a.act(x, True)[0], b.act(x, True)[0])
+        assert b.cfg == a.cfg
+    wrong = AgentState(st.kind, {**st.meta, "cfg": {**st.meta["cfg"], "hidden": [4, 4]}},
+                       st.arrays)
+    with pytest.raises(ValueError, match="does not match a ResidualPPO"):
+        ResidualPPO.from_state(wrong)
 
 
 def test_cheaper_plan_must_grip_where_the_reference_moves() -> None:
@@ -509,7 +544,8 @@ def test_cheaper_plan_must_grip_where_the_reference_moves() -> None:
 
     from engine.config import SolveConfig
     from engine.sim.rollout import Trajectory
-    from engine.solve.solver import Window, WindowPlan, _suffices
+    from engine.solve.solver import _suffices
+    from engine.solve.types import Window, WindowPlan
 
     w = 10
     ref = np.zeros((w + 1, 1, 3))
@@ -531,3 +567,193 @@ def test_cheaper_plan_must_grip_where_the_reference_moves() -> None:
     assert SolveConfig().adaptive_require_grip  # the default
     cfg_off = SimpleNamespace(**{**vars(ctx), "cfg": SolveConfig(adaptive_require_grip=False)})
     assert _suffices(cfg_off, win, plan(grip_from=w))  # off: feasible is enough
+
+
+def _solve_import_graph(root) -> dict[str, set[str]]:
+    """engine.solve's modules → the engine.solve modules each imports (top-level and
+    function-level ``import`` / ``from ... import`` statements, read with ``ast``)."""
+    import ast
+    from pathlib import Path
+
+    pkg_dir = Path(root) / "engine" / "solve"
+    mods = {}
+    for p in sorted(pkg_dir.rglob("*.py")):
+        parts = ("engine", "solve", *p.relative_to(pkg_dir).with_suffix("").parts)
+        mods[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = p
+    graph: dict[str, set[str]] = {m: set() for m in mods}
+    for m, p in mods.items():
+        package = m if p.name == "__init__.py" else m.rsplit(".", 1)[0]
+        for node in ast.walk(ast.parse(p.read_text("utf-8"))):
+            targets = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = package.split(".")
+                    base = ".".join(base[:len(base) - node.level + 1])
+                    mod = f"{base}.{node.module}" if node.module else base
+                else:
+                    mod = node.module or ""
+                # ``from X import y``: module X.y where y is one, else X itself
+                targets = [f"{mod}.{a.name}" if f"{mod}.{a.name}" in mods else mod
+                           for a in node.names]
+            graph[m] |= {t for t in targets if t in mods and t != m}
+    return graph
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle of ``graph`` (as a path that ends where it starts), or None."""
+    state: dict[str, int] = {}  # 1: on the DFS path, 2: done
+    path: list[str] = []
+
+    def visit(m: str) -> list[str] | None:
+        state[m] = 1
+        path.append(m)
+        for n in sorted(graph[m]):
+            if state.get(n) == 1:
+                return path[path.index(n):] + [n]
+            if n not in state and (c := visit(n)):
+                return c
+        state[m] = 2
+        path.pop()
+        return None
+    for m in sorted(graph):
+        if m not in state and (c := visit(m)):
+            return c
+    return None
+
+
+def test_solve_modules_import_without_a_cycle() -> None:
+    """engine.solve's import graph (every import statement, function-level ones included:
+    no import hidden in a function to dodge a circle) is acyclic; the planners and the
+    checkpoint import only the types; the types import no other engine.solve module; and
+    every module imports on its own in a fresh interpreter."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    graph = _solve_import_graph(root)
+    assert _cycle(graph) is None, f"import cycle: {' -> '.join(_cycle(graph))}"
+    assert {"engine.solve.types", "engine.solve.solver", "engine.solve.checkpoint",
+            "engine.solve.replay", "engine.solve.mpc", "engine.solve.rl"} <= set(graph)
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert graph["engine.solve.types"] == set()
+    for m in ("checkpoint", "replay", "mpc", "rl"):
+        assert graph[f"engine.solve.{m}"] == {"engine.solve.types"}, m
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    for m in sorted(graph):
+        r = subprocess.run([sys.executable, "-c", f"import {m}"], cwd=root, env=env,
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, f"import {m}: {r.stderr[-2000:]}"
+
+
+def test_loop_state_round_trips_through_arrays(tmp_path) -> None:
+    """LoopState.to_arrays / from_arrays (the checkpoint's layout) give back every field,
+    the snapshot's generator state and agent included, through an npz read without
+    pickle; copy() shares no array with the original."""
+    from engine.solve.types import AgentState, LoopState, Snapshot
+
+    rng = np.random.default_rng(4)
+    rng.random(3)
+    outs = dict(ctrl=[np.ones((2, 3)), np.zeros((1, 3))], q=[np.ones((2, 5)), np.ones((1, 5))],
+                p=[np.ones((2, 1, 3))] * 2, quat=[np.ones((2, 1, 4))] * 2,
+                e=[np.full(2, 0.5), np.full(1, 0.25)], c=[np.array([True, False]),
+                                                           np.array([True])])
+    from engine.solve.types import ChunkOutputs
+    snap_st = LoopState(20, np.arange(6.0), np.ones(3), np.zeros((40, 3)), sim=100,
+                        chunks=[dict(start=0, mode="replay", tried=["replay"])])
+    agent = AgentState("residual_ppo", dict(obs_size=2), {".key": np.array([1, 2], np.uint32)})
+    st = LoopState(40, np.arange(6.0) + 1, np.ones(3) * 2, np.ones((40, 3)), sim=250,
+                   tau_fail=None, chunks=[dict(start=0), dict(start=20, tau=20)],
+                   ladder_from=0, backtracks=2, retries=1,
+                   snap=Snapshot(snap_st, rng.bit_generator.state, agent, level=1),
+                   wall_s=3.5, out=ChunkOutputs(**outs))
+    arrays, meta = st.to_arrays("loop_")
+    np.savez(tmp_path / "s.npz", **arrays)
+    with np.load(tmp_path / "s.npz", allow_pickle=False) as z:
+        back = LoopState.from_arrays(dict(z), json.loads(json.dumps(meta)), "loop_")
+    for k in ("k0", "sim", "tau_fail", "chunks", "ladder_from", "backtracks", "retries",
+              "wall_s"):
+        assert getattr(back, k) == getattr(st, k), k
+    for k in ("state", "prev", "nominal"):
+        np.testing.assert_array_equal(getattr(back, k), getattr(st, k))
+    for k, v in st.out.concatenated().items():
+        np.testing.assert_array_equal(back.out.concatenated()[k], v)
+    assert back.snap.level == 1 and back.snap.st.k0 == 20 and back.snap.st.snap is None
+    assert back.snap.rng == rng.bit_generator.state
+    np.testing.assert_array_equal(back.snap.agent.arrays[".key"], [1, 2])
+    g = np.random.default_rng()
+    g.bit_generator.state = back.snap.rng
+    assert g.random() == rng.random()
+    c = st.copy()
+    assert c.snap is None and c.redo is None and c.chunks == st.chunks
+    c.state[0], c.nominal[0, 0] = -1.0, -1.0
+    c.chunks[0]["start"] = 99
+    c.out.e.append(np.zeros(1))
+    assert st.state[0] == 1.0 and st.nominal[0, 0] == 1.0 and st.chunks[0]["start"] == 0
+    assert len(st.out.e) == 2
+
+
+def test_checkpoint_of_an_older_version_or_crafted_is_not_loaded(case, tmp_path, caplog,
+                                                                 monkeypatch) -> None:
+    """A chunks.npz in the pickle-based layout of earlier versions (meta without a format
+    version) is not unpickled: a one-line warning, and the solve starts from step 0 with
+    the same result as without a checkpoint. A crafted file (an object array) is refused
+    without unpickling anything, the same way."""
+    import logging
+    import pickle
+
+    from engine.solve.checkpoint import FILE, FORMAT, fingerprint
+
+    cfg = _cfg()
+    pb = _mustard(case, cfg)
+    be = CPURollout(pb.scene, threads=1)
+    ref = solve(pb, be, cfg.solve, mode="mpc")
+    fp = fingerprint(pb, cfg.solve, "mpc")
+    unpickled = []
+
+    def no_unpickling(*a, **k):
+        unpickled.append(1)
+        raise AssertionError("unpickled")
+    monkeypatch.setattr(pickle, "load", no_unpickling)
+    monkeypatch.setattr(pickle, "loads", no_unpickling)
+
+    def meta_bytes(meta: dict) -> np.ndarray:
+        return np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    nu = pb.reference.ctrl.shape[1]
+    s0 = pb.scene.initial_state()
+    old = dict(fingerprint=fp, wall_s=1.0, rng=np.random.default_rng(0).bit_generator.state,
+               loop=dict(k0=20, sim=320, tau_fail=None, chunks=[dict(start=0, steps=20)],
+                         ladder_from=0, backtracks=0, retries=0, has_out=True))
+    layouts = {
+        "older version": dict(meta=meta_bytes(old), agents=np.frombuffer(b"\x80\x04N.", np.uint8),
+                              state=s0, prev=pb.reference.ctrl[20], nominal=pb.reference.ctrl[1:],
+                              out_ctrl=pb.reference.ctrl[1:21], out_q=np.zeros((20, 5)),
+                              out_p=np.zeros((20, 1, 3)), out_quat=np.zeros((20, 1, 4)),
+                              out_e=np.zeros(20), out_c=np.zeros(20, bool)),
+        "unreadable": dict(meta=meta_bytes(dict(format=FORMAT, fingerprint=fp)),
+                           loop_state=np.array([{"k0": 20}], dtype=object)),
+    }
+    for why, arrays in layouts.items():
+        d = tmp_path / why.replace(" ", "_")
+        d.mkdir()
+        np.savez(d / FILE, **arrays)
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="egoengine.solve"):
+            res = solve(pb, be, cfg.solve, mode="mpc", checkpoint=d)
+        warn = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+        assert len(warn) == 1 and str(d / FILE) in warn[0], warn
+        assert "starting the solve from step 0" in warn[0] and "\n" not in warn[0]
+        if why == "older version":
+            assert "was made by an older version of EgoEngine" in warn[0]
+        else:
+            assert "unreadable" in warn[0]
+        assert res.resumed_at is None and not unpickled
+        assert res.metrics.tau == ref.metrics.tau
+        assert res.metrics.sim_steps == ref.metrics.sim_steps
+        np.testing.assert_array_equal(res.ctrl, ref.ctrl)
+        with np.load(d / FILE, allow_pickle=False) as z:  # overwritten in the new layout
+            assert json.loads(z["meta"].tobytes())["format"] == FORMAT
+            assert "agents" not in z.files
+    be.close()

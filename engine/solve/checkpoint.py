@@ -1,22 +1,31 @@
 """Chunk checkpoints of a chunked solve (MPC / RL / adaptive).
 
 After every committed chunk the solver's whole state goes into one file,
-``DIR/chunks.npz``, written to a temporary name and renamed (atomic on POSIX): the next
-chunk start, the executed state, the nominal controls, the outputs so far, the chunk
-records, the simulator steps spent, the NumPy generator's state and the RL agent's
-parameters — and, for adaptive backtracking, the same for the state before the last
-chunk. A solve started again with the same ``DIR`` resumes after the last committed
-chunk; with a seeded configuration it ends with the same result as an uninterrupted run
-(the CPU backend is deterministic). A checkpoint written for another problem, mode or
-configuration (its fingerprint differs) is ignored and overwritten.
+``DIR/chunks.npz``, written to a temporary name and renamed (atomic on POSIX): the chunk
+loop's :class:`~engine.solve.types.LoopState` (the next chunk start, the executed state,
+the nominal controls, the outputs so far, the chunk records, the simulator steps spent
+and, for backtracking and retries, the same for the state before the last chunk), the
+NumPy generator's state and the RL agent's arrays. A solve started again with the same
+``DIR`` resumes after the last committed chunk; with a seeded configuration it ends with
+the same result as an uninterrupted run (the CPU backend is deterministic).
+
+Layout: plain arrays (no object arrays, loaded with ``allow_pickle=False``) and one JSON
+document ``meta`` (uint8 bytes) with ``format`` = :data:`FORMAT`, the solve's
+``fingerprint``, the loop state's scalars and records, the generator's state (its 128-bit
+integers as strings) and the agent's leaf names and sizes. A checkpoint for another
+problem, mode or configuration (its fingerprint differs) is ignored and overwritten; so
+is one made by an older version (no ``format``: the pickle-based layout, never unpickled)
+and one that cannot be read as this layout (torn, or crafted with object arrays), each
+with a one-line warning.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
-import pickle
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -24,8 +33,14 @@ import numpy as np
 from engine.config import SolveConfig
 from engine.sim.problem import Problem
 
+from .types import AgentState, LoopState, SolveContext, restore_agent, rng_state_from_json, \
+    rng_state_to_json
+
 FILE = "chunks.npz"
-_OUT = ("ctrl", "q", "p", "quat", "e", "c")
+#: The layout version written to ``meta["format"]`` (1: the pickle-based layout, which
+#: had no version).
+FORMAT = 2
+log = logging.getLogger("egoengine.solve")
 
 
 def fingerprint(problem: Problem, cfg: SolveConfig, mode: str) -> str:
@@ -50,71 +65,56 @@ class ChunkCheckpoint:
         self.fp = fingerprint(problem, cfg, mode)
         self.resumed_at: int | None = None
 
-    def save(self, st: dict, ctx) -> None:
+    def save(self, st: LoopState, ctx: SolveContext) -> None:
+        """Write ``st`` and the generator / RL agent of ``ctx`` (atomically)."""
         self.dir.mkdir(parents=True, exist_ok=True)
-        arrays: dict[str, np.ndarray] = {}
-        meta = dict(fingerprint=self.fp, wall_s=st.get("wall_s", 0.0),
-                    rng=ctx.rng.bit_generator.state, loop=_pack(st, "", arrays))
-        snap = st.get("snap")
-        agents = [ctx.rl_agent.state() if ctx.rl_agent is not None else None, None]
-        if snap is not None:
-            meta["snap"] = dict(loop=_pack(snap["st"], "snap_", arrays), rng=snap["rng"],
-                                level=snap["level"])
-            agents[1] = snap["agent"]
+        arrays, loop = st.to_arrays("loop_")
+        meta = dict(format=FORMAT, fingerprint=self.fp, loop=loop,
+                    rng=rng_state_to_json(ctx.rng.bit_generator.state), agent=None)
+        if ctx.rl_agent is not None:
+            a, meta["agent"] = ctx.rl_agent.state().to_arrays("agent_")
+            arrays.update(a)
+        if any(a.dtype == object for a in arrays.values()):
+            raise TypeError("chunk checkpoint: object arrays cannot be stored")
         tmp = self.dir / (FILE + ".tmp.npz")
         with open(tmp, "wb") as f:
-            np.savez(f, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8),
-                     agents=np.frombuffer(pickle.dumps(agents), np.uint8), **arrays)
+            np.savez(f, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, self.path)
 
-    def restore(self, st: dict, ctx) -> bool:
-        """Fill ``st`` (and the generator / RL agent of ``ctx``) from the checkpoint;
-        False when there is none for this solve."""
+    def restore(self, ctx: SolveContext) -> LoopState | None:
+        """The saved loop state (the generator and RL agent of ``ctx`` set from the file);
+        None when there is none for this solve — absent, for another solve, made by an
+        older version or unreadable (the last two say so in a warning)."""
         if not self.path.exists():
-            return False
+            return None
+        restart = "starting the solve from step 0"
         try:
-            with np.load(self.path) as z:
-                meta = json.loads(z["meta"].tobytes().decode())
-                if meta["fingerprint"] != self.fp:
-                    return False
-                loop = _unpack(meta["loop"], "", z)
-                agents = pickle.loads(z["agents"].tobytes())
-                snap = None
-                if "snap" in meta:
-                    snap = dict(st=_unpack(meta["snap"]["loop"], "snap_", z),
-                                rng=meta["snap"]["rng"], level=meta["snap"]["level"],
-                                agent=agents[1])
-        except (OSError, ValueError, KeyError, EOFError, pickle.UnpicklingError):
-            return False  # a torn or foreign file: start over (it is overwritten)
-        st.clear()
-        st.update(loop, snap=snap, wall_s=float(meta["wall_s"]))
-        ctx.rng.bit_generator.state = meta["rng"]
-        if agents[0] is not None:
-            from .rl import ResidualPPO
-            ctx.rl_agent = ResidualPPO.from_state(agents[0])
-        self.resumed_at = st["k0"]
-        return True
-
-
-def _pack(st: dict, prefix: str, arrays: dict) -> dict:
-    """The chunk loop's state ``st`` → JSON-able meta; its arrays into ``arrays``."""
-    for k in ("state", "prev", "nominal"):
-        arrays[prefix + k] = np.asarray(st[k])
-    n = len(st["out"]["e"])
-    if n:
-        for k in _OUT:
-            arrays[f"{prefix}out_{k}"] = np.concatenate(st["out"][k])
-    return dict(k0=st["k0"], sim=st["sim"], tau_fail=st["tau_fail"], chunks=st["chunks"],
-                ladder_from=st["ladder_from"], backtracks=st["backtracks"],
-                retries=st["retries"], has_out=bool(n))
-
-
-def _unpack(meta: dict, prefix: str, z) -> dict:
-    out = {k: ([z[f"{prefix}out_{k}"].copy()] if meta["has_out"] else []) for k in _OUT}
-    return dict(k0=int(meta["k0"]), sim=int(meta["sim"]), tau_fail=meta["tau_fail"],
-                chunks=meta["chunks"], ladder_from=int(meta["ladder_from"]),
-                backtracks=int(meta["backtracks"]), retries=int(meta.get("retries", 0)),
-                state=z[prefix + "state"].copy(),
-                prev=z[prefix + "prev"].copy(), nominal=z[prefix + "nominal"].copy(), out=out)
+            with np.load(self.path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}  # an object array raises here
+            meta = json.loads(arrays.pop("meta").tobytes().decode())
+            if not isinstance(meta, dict):
+                raise ValueError("meta is not a JSON object")
+            if "format" not in meta:
+                log.warning("checkpoint %s was made by an older version of EgoEngine; %s",
+                            self.path, restart)
+                return None
+            if meta["format"] != FORMAT:
+                raise ValueError(f"format {meta['format']!r}, expected {FORMAT}")
+            if meta["fingerprint"] != self.fp:
+                return None  # another solve's: overwritten by this one
+            st = LoopState.from_arrays(arrays, meta["loop"], "loop_")
+            rng = rng_state_from_json(meta["rng"])
+            agent = None if meta["agent"] is None else restore_agent(
+                AgentState.from_arrays(arrays, meta["agent"], "agent_"))
+        except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile,
+                UnicodeDecodeError) as e:
+            # torn, foreign or crafted (object arrays are refused, never unpickled)
+            log.warning("checkpoint %s is unreadable (%s); %s", self.path,
+                        str(e).splitlines()[0] if str(e) else type(e).__name__, restart)
+            return None
+        ctx.rng.bit_generator.state = rng
+        ctx.rl_agent = agent
+        self.resumed_at = st.k0
+        return st

@@ -37,6 +37,11 @@ from engine.config import RLConfig
 from engine.sim.objective import tracking_error
 from engine.sim.rollout import Trajectory
 
+from .types import (AgentState, FunctionPlanner, SolveContext, Window, WindowPlan,
+                    register_agent, register_planner)
+
+AGENT_KIND = "residual_ppo"
+
 
 def _concat(steps: list[Trajectory]) -> Trajectory:
     """Consecutive trajectories (one per decision) → one [B, T] trajectory."""
@@ -48,8 +53,9 @@ def _concat(steps: list[Trajectory]) -> Trajectory:
 class ResidualPPO:
     """A brax PPO agent (networks, normaliser, optax Adam) with its own update step."""
 
-    def __init__(self, obs_size: int, act_size: int, cfg: RLConfig,
-                 state: dict | None = None) -> None:
+    def __init__(self, obs_size: int, act_size: int, cfg: RLConfig) -> None:
+        """A new, untrained agent (initialised from ``cfg.seed``); a saved one comes back
+        with :meth:`from_state`."""
         import jax
         import jax.numpy as jnp
         import optax
@@ -66,18 +72,14 @@ class ResidualPPO:
             policy_hidden_layer_sizes=tuple(cfg.hidden),
             value_hidden_layer_sizes=tuple(cfg.hidden), init_noise_std=cfg.init_noise_std)
         self.opt = optax.adam(cfg.learning_rate)
-        if state is None:
-            key = jax.random.PRNGKey(cfg.seed)
-            key, kp, kv = jax.random.split(key, 3)
-            self.params = losses.PPONetworkParams(policy=self.net.policy_network.init(kp),
-                                                  value=self.net.value_network.init(kv))
-            self.normalizer = running_statistics.init_state(
-                specs.Array((obs_size,), jnp.dtype("float32")))
-            self.opt_state = self.opt.init(self.params)
-            self.key = key
-        else:
-            self.params, self.normalizer = state["params"], state["normalizer"]
-            self.opt_state, self.key = state["opt_state"], jnp.asarray(state["key"])
+        key = jax.random.PRNGKey(cfg.seed)
+        key, kp, kv = jax.random.split(key, 3)
+        self.params = losses.PPONetworkParams(policy=self.net.policy_network.init(kp),
+                                              value=self.net.value_network.init(kv))
+        self.normalizer = running_statistics.init_state(
+            specs.Array((obs_size,), jnp.dtype("float32")))
+        self.opt_state = self.opt.init(self.params)
+        self.key = key
         make_policy = networks.make_inference_fn(self.net)
         self._policy = jax.jit(lambda p, o, k: make_policy(p)(o, k))
         self._mean = jax.jit(lambda p, o, k: make_policy(p, deterministic=True)(o, k)[0])
@@ -96,17 +98,55 @@ class ResidualPPO:
         self._sgd = jax.jit(sgd)
 
     # ------------------------------------------------------------------ state
-    def state(self) -> dict:
-        """Everything needed to continue training (NumPy arrays; picklable)."""
+    def _tree(self) -> dict:
+        return dict(params=self.params, normalizer=self.normalizer, opt_state=self.opt_state,
+                    key=self.key)
+
+    def state(self) -> AgentState:
+        """Everything needed to continue training: the parameters, normaliser, optimiser
+        state and PRNG key as named NumPy arrays (their pytree paths, in flatten order) and
+        the sizes and config as JSON."""
         import jax
-        return jax.device_get(dict(params=self.params, normalizer=self.normalizer,
-                                   opt_state=self.opt_state, key=self.key,
-                                   obs_size=self.obs_size, act_size=self.act_size,
-                                   cfg=self.cfg.model_dump(mode="json")))
+        leaves, _ = jax.tree_util.tree_flatten_with_path(jax.device_get(self._tree()))
+        arrays = {jax.tree_util.keystr(path): np.array(leaf) for path, leaf in leaves}
+        # leaves that are Python numbers (the normaliser's std_eps before its first
+        # update) come back as Python numbers
+        scalars = [jax.tree_util.keystr(path) for path, leaf in leaves
+                   if isinstance(leaf, (bool, int, float))]
+        return AgentState(AGENT_KIND, dict(obs_size=self.obs_size, act_size=self.act_size,
+                                           cfg=self.cfg.model_dump(mode="json"),
+                                           scalars=scalars), arrays)
 
     @classmethod
-    def from_state(cls, st: dict) -> "ResidualPPO":
-        return cls(st["obs_size"], st["act_size"], RLConfig(**st["cfg"]), st)
+    def from_state(cls, st: AgentState) -> "ResidualPPO":
+        """The agent of ``st``: a freshly built one of the same sizes and config whose
+        pytree structure (leaf paths, shapes, dtypes) must match ``st``'s (ValueError
+        otherwise), with ``st``'s arrays in place of its initial ones."""
+        import jax
+        import jax.numpy as jnp
+
+        if st.kind != AGENT_KIND:
+            raise ValueError(f"agent state of kind {st.kind!r}, expected {AGENT_KIND!r}")
+        m = st.meta
+        agent = cls(int(m["obs_size"]), int(m["act_size"]), RLConfig(**m["cfg"]))
+        leaves, treedef = jax.tree_util.tree_flatten_with_path(agent._tree())
+        # the same leaves (paths, shapes; dtypes but where the fresh leaf is a Python
+        # number, which training turns into a 0-d array)
+        fresh = [(jax.tree_util.keystr(p), np.shape(x),
+                  None if isinstance(x, (bool, int, float)) else np.dtype(x.dtype))
+                 for p, x in leaves]
+        got = [(n, a.shape, None if w[2] is None else a.dtype)
+               for (n, a), w in zip(st.arrays.items(), fresh)]
+        if len(st.arrays) != len(fresh) or got != fresh:
+            raise ValueError("RL agent state does not match a ResidualPPO of "
+                             f"{m['obs_size']} observations, {m['act_size']} actions and its "
+                             "config (another version of the networks or optimiser?)")
+        scalars = set(m.get("scalars", ()))
+        values = [a.item() if n in scalars else a for n, a in st.arrays.items()]
+        tree = jax.tree_util.tree_unflatten(treedef, values)
+        agent.params, agent.normalizer = tree["params"], tree["normalizer"]
+        agent.opt_state, agent.key = tree["opt_state"], jnp.asarray(tree["key"])
+        return agent
 
     def fresh(self, salt: int) -> "ResidualPPO":
         """A new, untrained agent of the same sizes and config, initialised from seed
@@ -162,7 +202,7 @@ class ResidualPPO:
         return float(loss)
 
 
-def _observe(ctx, win, t: int, q: np.ndarray, qd: np.ndarray, obj_pos: np.ndarray,
+def _observe(ctx: SolveContext, win: Window, t: int, q: np.ndarray, qd: np.ndarray, obj_pos: np.ndarray,
              obj_quat: np.ndarray) -> np.ndarray:
     """[B, obs] at window step t (before the step's action); q, qd [B, nq_robot] robot
     joints and velocities, obj_pos [B, K, 3], obj_quat [B, K, 4] of the tracked objects."""
@@ -176,10 +216,8 @@ def _observe(ctx, win, t: int, q: np.ndarray, qd: np.ndarray, obj_pos: np.ndarra
         np.broadcast_to(nxt - nom, (B, nom.size))], axis=1).astype(np.float32)
 
 
-def train_window(ctx, win):
+def train_window(ctx: SolveContext, win: Window) -> WindowPlan:
     """Train (warm-started) on ``win``; returns the best window plan (module docs)."""
-    from .solver import WindowPlan
-
     cfg: RLConfig = ctx.cfg.rl
     sc, backend, n_dr = ctx.sc, ctx.backend, ctx.n_dr
     obj = ctx.cfg.objective
@@ -274,3 +312,12 @@ def train_window(ctx, win):
     best.sim_steps = sim
     best.info["iterations"] = it_done
     return best
+
+
+def plan_rl(ctx: SolveContext, win: Window) -> WindowPlan:
+    """Residual PPO over the window, warm-started from the last (module docs)."""
+    return train_window(ctx, win)
+
+
+register_agent(AGENT_KIND, ResidualPPO.from_state)
+PLANNER = register_planner(FunctionPlanner("rl", plan_rl), adaptive_rank=2)

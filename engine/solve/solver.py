@@ -19,6 +19,10 @@ scored against the object reference of frame k+1. A solve therefore has T contro
   the window feasible (with ``adaptive_margin``) is committed; every chunk starts again from
   Replay; a chunk no mode saves redoes the previous chunk one mode up (``backtrack``).
 
+The planners (engine/solve/replay.py, mpc.py, rl.py) implement one protocol and register
+themselves (engine/solve/types.py); this module is the loop over them and the entry
+points.
+
 The chunk loop (:func:`solve_chunked`) checkpoints itself after every committed chunk
 when given a folder and resumes from it (engine/solve/checkpoint.py).
 
@@ -36,10 +40,15 @@ from pathlib import Path
 import numpy as np
 
 from engine.config import SolveConfig
-from engine.robots import Embodiment
-from engine.sim.objective import EpisodeMetrics, score, tracking_error, valid_steps
+from engine.sim.objective import EpisodeMetrics, tracking_error, valid_steps
 from engine.sim.problem import Problem
 from engine.sim.rollout import RolloutBackend
+
+# the built-in planners register themselves (engine/solve/types.py, "planner registry")
+from . import replay, mpc, rl  # noqa: F401  (registration order: the mode list)
+from .checkpoint import ChunkCheckpoint
+from .types import (LoopState, SolveContext, Snapshot, Window, WindowPlan, adaptive_ladder,
+                    get_planner, planner_names, restore_agent)
 
 Progress = Callable[[int, int, str], None]
 
@@ -67,32 +76,6 @@ class SolveResult:
                  backtracks=self.backtracks,
                  chunk_modes=[c["mode"] for c in self.chunks], chunks=self.chunks)
         return d
-
-
-def _noise_sigma(robot: Embodiment, nu: int, cfg: SolveConfig) -> np.ndarray:
-    """[nu] MPC / RL noise std per control dimension, from the robot's groups."""
-    m = cfg.mpc
-    if nu % robot.nu:
-        raise ValueError(f"{nu} controls are not a whole number of {robot.name} hands "
-                         f"({robot.nu} each)")
-    return robot.noise_sigma(m.noise_pos_m, m.noise_rot_rad, m.noise_joint_rad,
-                             hands=nu // robot.nu)
-
-
-def _knot_noise(rng: np.random.Generator, n: int, steps: int, knots: int,
-                sigma: np.ndarray) -> np.ndarray:
-    """[n, steps, nu] noise: Gaussian at ``knots`` knots over the window, linearly
-    interpolated (smooth perturbations); sample 0 is zero (the nominal)."""
-    k = min(knots, steps)
-    eps = rng.standard_normal((n, k, sigma.size)) * sigma
-    eps[0] = 0.0
-    if k == 1:
-        return np.repeat(eps, steps, axis=1)
-    x = np.linspace(0.0, 1.0, steps)
-    xk = np.linspace(0.0, 1.0, k)
-    idx = np.clip(np.searchsorted(xk, x, side="right") - 1, 0, k - 2)
-    a = ((x - xk[idx]) / (xk[idx + 1] - xk[idx]))[None, :, None]
-    return eps[:, idx] * (1 - a) + eps[:, idx + 1] * a
 
 
 def _metrics(problem: Problem, e: np.ndarray, sim_steps: int, cfg: SolveConfig,
@@ -142,122 +125,16 @@ def _dr_initial_states(problem: Problem, state0: np.ndarray, n_dr: int, xy: tupl
     return out
 
 
-@dataclass
-class WindowPlan:
-    """What one mode found for the window starting at a chunk boundary: the control
-    sequence [w, nu], its rollout (copy 0 of the DR copies), tracking error [w], valid
-    steps τ, score and whether the window is feasible (τ = w on copy 0)."""
-
-    mode: str
-    ctrl: np.ndarray
-    traj: object
-    e: np.ndarray
-    tau: int
-    total: float
-    feasible: bool
-    sim_steps: int
-    info: dict = field(default_factory=dict)
-
-    def key(self) -> tuple:
-        return (self.feasible, self.tau, self.total)
+def ladder_of(mode: str) -> tuple[str, ...]:
+    """The planners ``mode`` tries per chunk, in order: adaptive's ladder (the registered
+    planners with an adaptive rank, cheapest first: Replay, MPC, RL), else the one
+    registered planner of that name."""
+    if mode == "adaptive":
+        return adaptive_ladder()
+    return (get_planner(mode).name,)
 
 
-@dataclass
-class Window:
-    """The search problem of one chunk: start ``k0``, length ``w``, DR start states
-    [n_dr, nstate], the nominal controls [w, nu], the last executed control."""
-
-    k0: int
-    w: int
-    states: np.ndarray
-    nominal: np.ndarray
-    prev: np.ndarray
-    obj_pos: np.ndarray  # [K, 3] tracked objects at the window start (copy 0), m
-    obj_quat: np.ndarray  # [K, 4] w, x, y, z
-
-
-class _Ctx:
-    """Per-solve constants the window planners share."""
-
-    def __init__(self, problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
-                 rng: np.random.Generator) -> None:
-        ref = problem.reference
-        self.problem, self.backend, self.cfg, self.rng = problem, backend, cfg, rng
-        self.sc = problem.scene
-        self.U_ref = ref.ctrl[1:]
-        self.P, self.Q = ref.obj_pos[1:], ref.obj_quat[1:]
-        self.z0 = ref.obj_pos[0, :, 2]
-        self.n_dr = cfg.domain_randomization.rollouts
-        self.sigma = _noise_sigma(self.sc.robot, self.U_ref.shape[1], cfg)
-        self.rl_agent = None  # warm-started from window to window (RL mode)
-
-    def score(self, traj, ctrl: np.ndarray, win: Window):
-        k0, w = win.k0, win.w
-        ref = self.problem.reference
-        return score(traj, ctrl, self.P[k0:k0 + w], self.Q[k0:k0 + w], self.U_ref[k0:k0 + w],
-                     self.z0, ref.lift, win.prev, self.cfg.objective, ref.symmetry,
-                     self.sc.robot)
-
-
-def plan_replay(ctx: _Ctx, win: Window) -> WindowPlan:
-    """The nominal controls, rolled once on every DR copy."""
-    n_dr = ctx.n_dr
-    cand = np.repeat(win.nominal[None], n_dr, axis=0)
-    traj = ctx.backend.rollout(win.states, cand, np.arange(n_dr))
-    s = ctx.score(traj, cand, win)
-    tau0 = int(s.tau[0])
-    return WindowPlan("replay", win.nominal.copy(), traj.take(0), s.e[0], tau0,
-                      float(s.total.mean()), tau0 == win.w, n_dr * win.w)
-
-
-def plan_mpc(ctx: _Ctx, win: Window) -> WindowPlan:
-    """Sampling search around the nominal (module docs)."""
-    mc, sc, n_dr, rng = ctx.cfg.mpc, ctx.sc, ctx.n_dr, ctx.rng
-    S, w = mc.samples, win.w
-    variant = np.tile(np.arange(n_dr), S)  # sample i, copy j at i * n_dr + j
-    U = win.nominal.copy()
-    best: WindowPlan | None = None
-    last_best = -np.inf
-    sim = it_done = 0
-    for it in range(mc.iterations):
-        eps = _knot_noise(rng, S, w, mc.knots, ctx.sigma * mc.anneal ** it)
-        cand = np.clip(U[None] + eps, sc.ctrl_low, sc.ctrl_high)
-        cand_dr = np.repeat(cand, n_dr, axis=0)
-        traj = ctx.backend.rollout(np.tile(win.states, (S, 1)), cand_dr, variant)
-        sim += S * n_dr * w
-        s = ctx.score(traj, cand_dr, win)
-        total = s.total.reshape(S, n_dr).mean(1)
-        tau0 = s.tau.reshape(S, n_dr)[:, 0]
-        i = int(np.argmax(total + 1e9 * (tau0 == w)))  # prefer feasible samples
-        if best is None or (tau0[i] == w, total[i]) > (best.feasible, best.total):
-            best = WindowPlan("mpc", cand[i], traj.take(int(i * n_dr)), s.e[i * n_dr],
-                              int(tau0[i]), float(total[i]), bool(tau0[i] == w), 0,
-                              dict(best_iteration=it))
-        it_done = it + 1
-        z = (total - total.max()) / (mc.temperature * (total.std() + 1e-9))
-        wgt = np.exp(z)
-        wgt /= wgt.sum()
-        U = np.einsum("s,stu->tu", wgt, cand)
-        if best.feasible and best.total - last_best <= \
-                mc.early_stop_improvement * max(abs(best.total), 1.0):
-            break
-        last_best = max(last_best, best.total)
-    best.sim_steps = sim
-    best.info["iterations"] = it_done
-    return best
-
-
-def plan_rl(ctx: _Ctx, win: Window) -> WindowPlan:
-    """Residual PPO over the window (engine/solve/rl.py), warm-started from the last."""
-    from .rl import train_window
-    return train_window(ctx, win)
-
-
-PLANNERS = {"replay": plan_replay, "mpc": plan_mpc, "rl": plan_rl}
-MODE_LADDER = {"mpc": ("mpc",), "rl": ("rl",), "adaptive": ("replay", "mpc", "rl")}
-
-
-def _suffices(ctx: _Ctx, win: Window, plan: WindowPlan) -> bool:
+def _suffices(ctx: SolveContext, win: Window, plan: WindowPlan) -> bool:
     """Whether a feasible plan of a cheaper mode is good enough to stop the ladder: its
     worst e_t at most ``adaptive_margin`` × C and, with ``adaptive_require_grip``, a grip
     (thumb + another finger on the object) on at least half of the window's steps where
@@ -278,20 +155,10 @@ def _suffices(ctx: _Ctx, win: Window, plan: WindowPlan) -> bool:
     return bool(grip[moving].mean() >= 0.5)
 
 
-def _copy_state(st: dict) -> dict:
-    """A snapshot of the chunk loop's state (arrays copied; ``snap`` left out)."""
-    return dict(k0=st["k0"], state=st["state"].copy(), prev=np.array(st["prev"], copy=True),
-                nominal=st["nominal"].copy(), sim=st["sim"], tau_fail=st["tau_fail"],
-                chunks=[dict(c) for c in st["chunks"]],
-                out={k: list(v) for k, v in st["out"].items()},
-                ladder_from=st["ladder_from"], backtracks=st["backtracks"],
-                retries=st["retries"])
-
-
 def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
                   progress: Progress | None = None, mode: str = "mpc",
                   checkpoint: str | Path | None = None) -> SolveResult:
-    """Chunks of H steps; per chunk the modes of ``MODE_LADDER[mode]`` are tried in order
+    """Chunks of H steps; per chunk the planners of ``ladder_of(mode)`` are tried in order
     over the window of ``window_chunks`` chunks from the executed state, stopping at the
     first that makes the whole window feasible (adaptive: Replay, then MPC, then RL —
     every chunk starts again from the cheapest); the chunk executes the first H steps of
@@ -313,53 +180,49 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
 
     With ``checkpoint`` (a directory), the solve is saved after every committed chunk and
     resumed from there (engine/solve/checkpoint.py)."""
-    from .checkpoint import ChunkCheckpoint
-
     t_start = time.perf_counter()
     sc, ref, obj = problem.scene, problem.reference, cfg.objective
     T = ref.steps - 1
     H, W = cfg.chunk_steps, cfg.chunk_steps * cfg.window_chunks
-    ladder = MODE_LADDER[mode]
+    ladder = ladder_of(mode)
     can_backtrack = cfg.backtrack and len(ladder) > 1
     # retries redo the previous chunk with new draws: for adaptive, once its ladder is
-    # used up (it needs backtracking); for one-mode MPC / RL, the only way back (pure RL
+    # used up (it needs backtracking); for a one-mode ladder, the only way back (pure RL
     # with a fresh agent: its warm-started one, reseeded, lands on the same plans). Not
     # for Replay: it is deterministic
-    can_retry = cfg.retries > 0 and (can_backtrack or ladder in (("mpc",), ("rl",)))
+    can_retry = cfg.retries > 0 and (can_backtrack or (len(ladder) == 1
+                                                       and ladder != ("replay",)))
     keep_snap = can_backtrack or can_retry
-    ctx = _Ctx(problem, backend, cfg, np.random.default_rng(cfg.mpc.seed))
-    st = dict(k0=0, state=sc.initial_state(), prev=ref.ctrl[0], nominal=ctx.U_ref.copy(),
-              sim=0, tau_fail=None, chunks=[], ladder_from=0, backtracks=0, retries=0,
-              snap=None,
-              out={k: [] for k in ("ctrl", "q", "p", "quat", "e", "c")})
+    ctx = SolveContext(problem, backend, cfg, np.random.default_rng(cfg.mpc.seed))
+    st = LoopState(0, sc.initial_state(), ref.ctrl[0], ctx.U_ref.copy())
     ck = ChunkCheckpoint(checkpoint, problem, cfg, mode) if checkpoint else None
     if ck is not None:
-        ck.restore(st, ctx)
-    wall0 = st.get("wall_s", 0.0)
-    while st["k0"] < T and st["tau_fail"] is None:
-        k0 = st["k0"]
+        st = ck.restore(ctx) or st
+    wall0 = st.wall_s
+    while st.k0 < T and st.tau_fail is None:
+        k0 = st.k0
         w, h = min(W, T - k0), min(H, T - k0)
         # the snapshot a backtrack or retry goes back to (Replay never goes back)
-        before = dict(st=_copy_state(st), rng=ctx.rng.bit_generator.state,
-                      agent=ctx.rl_agent.state() if ctx.rl_agent is not None else None
-                      ) if keep_snap else None
+        before = Snapshot(st.copy(), ctx.rng.bit_generator.state,
+                          ctx.rl_agent.state() if ctx.rl_agent is not None else None
+                          ) if keep_snap else None
         # workspace offsets move the objects' start only (the first chunk): later chunks
         # start from the executed state, where an object may be in the hand
         xy = cfg.domain_randomization.workspace_xy_m if k0 == 0 else (0.0, 0.0)
-        if st["out"]["p"]:
-            p_start, q_start = st["out"]["p"][-1][-1], st["out"]["quat"][-1][-1]
+        if st.out.p:
+            p_start, q_start = st.out.p[-1][-1], st.out.quat[-1][-1]
         else:
             p_start, q_start = ref.obj_pos[0], ref.obj_quat[0]
-        win = Window(k0, w, _dr_initial_states(problem, st["state"], ctx.n_dr, xy, ctx.rng),
-                     st["nominal"][k0:k0 + w].copy(), st["prev"], p_start, q_start)
-        first = st["ladder_from"]
+        win = Window(k0, w, _dr_initial_states(problem, st.state, ctx.n_dr, xy, ctx.rng),
+                     st.nominal[k0:k0 + w].copy(), st.prev, p_start, q_start)
+        first = st.ladder_from
         best, level, tried, spent, walls = None, first, [], {}, {}
         for idx in range(first, len(ladder)):
             m = ladder[idx]
             t_plan = time.perf_counter()
-            plan = PLANNERS[m](ctx, win)
+            plan = get_planner(m).plan(ctx, win)
             walls[m] = round(time.perf_counter() - t_plan, 4)
-            st["sim"] += plan.sim_steps
+            st.sim += plan.sim_steps
             spent[m] = plan.sim_steps
             tried.append(m)
             if best is None or plan.key() > best.key():
@@ -368,66 +231,66 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
             # at most adaptive_margin × C (1 = feasible is enough)
             if plan.feasible and (idx == len(ladder) - 1 or _suffices(ctx, win, plan)):
                 break
-        snap = st.get("snap")
-        up = can_backtrack and snap is not None and snap["level"] + 1 < len(ladder)
+        snap = st.snap
+        up = can_backtrack and snap is not None and snap.level + 1 < len(ladder)
         # one-mode MPC / RL retry only where the episode would end (the chunk itself
         # terminates): a window infeasible past its first chunk still commits, as without
         # retries, so retries never change an episode that would succeed
-        retry = can_retry and snap is not None and not up and st["retries"] < cfg.retries \
+        retry = can_retry and snap is not None and not up and st.retries < cfg.retries \
             and (can_backtrack or best.tau < h)
         if not best.feasible and (up or retry):
             # back one chunk: redo it from its start, one mode up the ladder; when it was
             # already solved at the top, redo it with new random draws (adaptive: MPC,
             # then RL; one-mode: its mode)
-            sim, nb, nr = st["sim"], st["backtracks"] + 1, st["retries"] + int(retry)
-            st.clear()
-            st.update(_copy_state(snap["st"]), snap=None)
-            st.update(sim=sim, backtracks=nb, retries=nr,
-                      ladder_from=snap["level"] + 1 if up else min(1, len(ladder) - 1),
-                      redo="up" if up else "retry")
+            sim, nb, nr = st.sim, st.backtracks + 1, st.retries + int(retry)
+            st = snap.st.copy()
+            st.sim, st.backtracks, st.retries = sim, nb, nr
+            st.ladder_from = snap.level + 1 if up else min(1, len(ladder) - 1)
+            st.redo = "up" if up else "retry"
             if up:
-                ctx.rng.bit_generator.state = snap["rng"]
-            if snap["agent"] is not None:
-                from .rl import ResidualPPO
-                ctx.rl_agent = ResidualPPO.from_state(snap["agent"])
+                ctx.rng.bit_generator.state = snap.rng
+            if snap.agent is not None:
+                ctx.rl_agent = restore_agent(snap.agent)
             if retry and ctx.rl_agent is not None:
-                if ladder == ("rl",):  # pure RL restarts from a new, untrained policy
+                if len(ladder) == 1:  # pure RL restarts from a new, untrained policy
                     ctx.rl_agent = ctx.rl_agent.fresh(nr)
                 else:
                     ctx.rl_agent.reseed(nr)
             continue
         tr = best.traj
-        out = st["out"]
-        out["ctrl"].append(best.ctrl[:h])
-        out["q"].append(tr.qpos[0, :h])
-        out["p"].append(tr.obj_pos[0, :h])
-        out["quat"].append(tr.obj_quat[0, :h])
-        out["e"].append(best.e[:h])
-        out["c"].append((tr.thumb_contact & tr.other_contact).any(-1)[0, :h])
+        out = st.out
+        out.ctrl.append(best.ctrl[:h])
+        out.q.append(tr.qpos[0, :h])
+        out.p.append(tr.obj_pos[0, :h])
+        out.quat.append(tr.obj_quat[0, :h])
+        out.e.append(best.e[:h])
+        out.c.append((tr.thumb_contact & tr.other_contact).any(-1)[0, :h])
         rec = dict(start=k0, steps=h, window=w, mode=best.mode, feasible=best.feasible,
                    score=round(best.total, 4), tau=best.tau, tried=tried,
-                   sim_steps=spent, sim_total=st["sim"], wall_s=walls, **best.info)
-        redo = st.pop("redo", None)  # this chunk is a redo (one-mode retries start at level 0)
-        if redo:
+                   sim_steps=spent, sim_total=st.sim, wall_s=walls, **best.info)
+        if st.redo:  # this chunk is a redo (one-mode retries start at level 0)
             rec["backtracked"] = True
-            if redo == "retry":
-                rec["retry"] = st["retries"]
-        st["chunks"].append(rec)
-        st["nominal"][k0:k0 + w] = best.ctrl
+            if st.redo == "retry":
+                rec["retry"] = st.retries
+        st.redo = None
+        st.chunks.append(rec)
+        st.nominal[k0:k0 + w] = best.ctrl
         if best.tau < h:
-            st["tau_fail"] = k0 + best.tau
+            st.tau_fail = k0 + best.tau
         else:
-            st["state"] = tr.state[0, h - 1]
-            st["prev"] = best.ctrl[h - 1]
-        st["k0"] = k0 + h
-        st["ladder_from"] = 0
-        st["snap"] = dict(before, level=level) if keep_snap else None
+            st.state = tr.state[0, h - 1]
+            st.prev = best.ctrl[h - 1]
+        st.k0 = k0 + h
+        st.ladder_from = 0
+        if before is not None:
+            before.level = level
+        st.snap = before
         if progress:
             progress(k0 + h, T, best.mode)
         if ck is not None:
-            st["wall_s"] = wall0 + time.perf_counter() - t_start
+            st.wall_s = wall0 + time.perf_counter() - t_start
             ck.save(st, ctx)
-    out = {k: np.concatenate(v) for k, v in st["out"].items()}
+    out = st.out.concatenated()
     e = out["e"]
     pad = T - len(e)
 
@@ -435,14 +298,14 @@ def solve_chunked(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
         if pad == 0:
             return a
         return np.concatenate([a, np.full((pad,) + a.shape[1:], fill, dtype=a.dtype)])
-    tau = st["tau_fail"] if st["tau_fail"] is not None else \
+    tau = st.tau_fail if st.tau_fail is not None else \
         int(valid_steps(e[None], obj.c_threshold)[0])
-    m = _metrics(problem, e, st["sim"], cfg, tau=tau)
+    m = _metrics(problem, e, st.sim, cfg, tau=tau)
     return SolveResult(mode, _pad(out["ctrl"], np.nan), _pad(out["q"], np.nan),
                        _pad(out["p"], np.nan), _pad(out["quat"], np.nan), _pad(e, np.nan),
-                       _pad(out["c"], False), m, st["chunks"],
+                       _pad(out["c"], False), m, st.chunks,
                        wall0 + time.perf_counter() - t_start,
-                       ck.resumed_at if ck is not None else None, st["backtracks"])
+                       ck.resumed_at if ck is not None else None, st.backtracks)
 
 
 def solve_mpc(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
@@ -476,8 +339,15 @@ def rollout_batch(cfg: SolveConfig, mode: str | None = None) -> int:
     return max(per.values()) if mode == "adaptive" else per.get(mode, max(per.values()))
 
 
+#: The built-in modes' entry points (a registered planner is a mode of ``solve`` too).
 SOLVERS = {"replay": solve_replay, "mpc": solve_mpc, "rl": solve_rl,
            "adaptive": solve_adaptive}
+
+
+def mode_names() -> tuple[str, ...]:
+    """Every solver mode: each registered planner (a one-planner chunked solve; Replay
+    is the whole-episode rollout) and adaptive (the ladder over them)."""
+    return (*planner_names(), "adaptive")
 
 
 def solve(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
@@ -486,8 +356,9 @@ def solve(problem: Problem, backend: RolloutBackend, cfg: SolveConfig,
     """Solve with ``mode`` (default ``cfg.mode``); chunked modes resume from
     ``checkpoint`` (a directory) when it holds a matching solve."""
     mode = mode or cfg.mode
-    if mode not in SOLVERS:
-        raise ValueError(f"unknown solver mode {mode!r}; expected one of {sorted(SOLVERS)}")
+    if mode not in mode_names():
+        raise ValueError(f"unknown solver mode {mode!r}; expected one of "
+                         f"{sorted(mode_names())}")
     if mode == "replay":
         return solve_replay(problem, backend, cfg, progress)
-    return SOLVERS[mode](problem, backend, cfg, progress, checkpoint)
+    return solve_chunked(problem, backend, cfg, progress, mode, checkpoint)
