@@ -59,7 +59,9 @@ def retarget_dir(case: str | Path, robot: str = "xhand", log=print) -> Path:
         t0 = time.perf_counter()
         tmp = d.with_name(d.name + ".tmp")
         shutil.rmtree(tmp, ignore_errors=True)
-        run_retarget(c / "episode", tmp, validate=False, robot=robot)
+        from engine.config import RetargetConfig  # no overlay video: the solver reads none
+        run_retarget(c / "episode", tmp, RetargetConfig(overlay_video=False), validate=False,
+                     robot=robot)
         shutil.rmtree(d, ignore_errors=True)
         tmp.rename(d)
         log(f"{c.name}: retargeted to the {robot} in {time.perf_counter() - t0:.1f} s")
@@ -103,9 +105,14 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--tasks", default=",".join(TASKS))
     ap.add_argument("--slim", default=None, help="also write a slim copy of the suite here")
+    ap.add_argument("--robots", default="xhand",
+                    help="retarget every case to these robots (comma-separated; xhand always)")
     a = ap.parse_args(argv)
-    cases = prepare_suite(Path(a.root), a.tasks.split(","), a.seeds,
-                          log=lambda m: print(m, flush=True))
+    log = lambda m: print(m, flush=True)  # noqa: E731
+    cases = prepare_suite(Path(a.root), a.tasks.split(","), a.seeds, log=log)
+    for robot in a.robots.split(","):
+        for c in cases:
+            retarget_dir(c, robot, log=log)
     if a.slim:
         for c in cases:
             slim_copy(c, Path(a.slim) / c.name)

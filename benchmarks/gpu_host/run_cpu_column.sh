@@ -5,7 +5,9 @@
 # kept and unfinished ones go on from their last committed chunk. Both are copied to $OUT
 # every 30 s (stash.tar); a fresh machine starts from $B/c1/stash.tar when one was carried
 # (the CPU column needs only env.sh, this script, site.tar.xz, suite.tar.xz of $B/c1).
-# T1 = seconds allowed (300).
+# T1 = seconds allowed (300). ROBOT=leap solves for the LEAP hand (robot.name=leap; files
+# <mode>_leap_cpu16.*; the suite must carry its retarget_leap/ folders: make_bundle.sh with
+# ROBOTS=xhand,leap).
 B=${BUNDLE:-.gpu_bundle}; . $B/c1/env.sh
 pkill -9 -f benchmarks/action_table.py  # a cut-off earlier call's workers
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee $OUT/host.txt
@@ -14,11 +16,12 @@ if [ -f $B/c1/stash.tar ] && ! ls $S/*_cpu16.jsonl >/dev/null 2>&1; then
   tar xf $B/c1/stash.tar -C $S && echo "seeded /tmp/stash from $B/c1/stash.tar"
 fi
 export JAX_PLATFORMS=cpu XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+R=${ROBOT:-xhand}; TAG=$([ "$R" = xhand ] || echo "_$R")
 for m in ${MODES:-rl adaptive}; do
   j=$(eval echo \${JOBS_$m:-${JOBS:-8}})
   timeout ${T1:-300} python3 benchmarks/action_table.py --suite $SUITE --modes $m --jobs $j --threads 1 \
-    --json $OUT/${m}_cpu16.json --jsonl $S/${m}_cpu16.jsonl --resume --checkpoints $S/ck_$m \
-    solve.backend=cpu > $OUT/${m}_cpu16.log 2>&1 &
+    --json $OUT/${m}${TAG}_cpu16.json --jsonl $S/${m}${TAG}_cpu16.jsonl --resume \
+    --checkpoints $S/ck_$m$TAG solve.backend=cpu robot.name=$R > $OUT/${m}${TAG}_cpu16.log 2>&1 &
   pids="$pids $!"
 done
 save() {  # what a later call (or a fresh machine, given stash.tar) resumes from
