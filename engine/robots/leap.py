@@ -40,6 +40,12 @@ LEAP_CONAFFINITY = 1 | 4
 LEAP_COLLISION_GROUP = 3  # collision boxes: not rendered (groups 0-2 are)
 SITE_GROUP = 4
 TIP_INSET_M = 0.008  # tip site: this far inside the fingertip mesh's most distal point
+#: Joint armature (kg·m²) on every finger joint: the servo's gear train reflected to the
+#: joint. Menagerie's model sets none; with its light links (3 g, 6e-7 kg·m² for the thumb
+#: base) and kp = 3 N·m/rad, a finger's natural period (≈ 3 ms) is below the simulator's
+#: timestep, and the solver's rollouts went unstable (NaN accelerations). With 0.001 the
+#: period is ≈ 0.1 s, as for the XHand's 0.001-0.002.
+FINGER_ARMATURE = 0.001
 
 #: Menagerie's joint classes: (name, lower, upper) in rad; effort: the XC330 servo's
 #: stall torque is ≈ 0.5 N·m (the model itself sets no force limit).
@@ -144,6 +150,8 @@ def _build(spec: mujoco.MjSpec, side: str, prefix: str, pos: tuple[float, float,
     frame = base.add_frame()
     frame.pos = (-geo["wrist"]).tolist()
     frame.attach_body(child.body("palm"), prefix, "")
+    for j in LEAP_JOINTS:
+        spec.joint(prefix + j.name).armature = FINGER_ARMATURE
     collision: list[str] = []
     hand_bodies = [base]
     stack = [spec.body(prefix + "palm")]
