@@ -9,14 +9,15 @@
 # <mode>_leap_cpu16.*; the suite must carry its retarget_leap/ folders: make_bundle.sh with
 # ROBOTS=xhand,leap).
 B=${BUNDLE:-.gpu_bundle}; . $B/c1/env.sh
-pkill -9 -f benchmarks/action_table.py  # a cut-off earlier call's workers
+R=${ROBOT:-xhand}; TAG=$([ "$R" = xhand ] || echo "_$R")
+# a cut-off earlier call's workers of this robot (a run for the other robot may share the host)
+pkill -9 -f "benchmarks/action_table.py.*robot.name=$R"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee $OUT/host.txt
 (nproc; lscpu | grep -E "Model name|Thread|Core|Socket") | tee -a $OUT/host.txt
 if [ -f $B/c1/stash.tar ] && ! ls $S/*_cpu16.jsonl >/dev/null 2>&1; then
   tar xf $B/c1/stash.tar -C $S && echo "seeded /tmp/stash from $B/c1/stash.tar"
 fi
 export JAX_PLATFORMS=cpu XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
-R=${ROBOT:-xhand}; TAG=$([ "$R" = xhand ] || echo "_$R")
 for m in ${MODES:-rl adaptive}; do
   j=$(eval echo \${JOBS_$m:-${JOBS:-8}})
   timeout ${T1:-300} python3 benchmarks/action_table.py --suite $SUITE --modes $m --jobs $j --threads 1 \
@@ -25,12 +26,12 @@ for m in ${MODES:-rl adaptive}; do
   pids="$pids $!"
 done
 save() {  # what a later call (or a fresh machine, given stash.tar) resumes from
-  f=$(cd $S && ls -d *_cpu16.jsonl ck_* 2>/dev/null)
-  [ -n "$f" ] && tar cf $OUT/stash.tar.tmp -C $S $f && mv $OUT/stash.tar.tmp $OUT/stash.tar
+  f=$(cd $S && ls -d *${TAG}_cpu16.jsonl ck_*$TAG 2>/dev/null)
+  [ -n "$f" ] && tar cf $OUT/stash$TAG.tar.tmp -C $S $f && mv $OUT/stash$TAG.tar.tmp $OUT/stash$TAG.tar
 }
 while sleep 30; do save; done &
 CP=$!
 wait $pids
 kill $CP
-pkill -9 -f benchmarks/action_table.py
-save; cp $S/*.jsonl $OUT/; grep -v -i warn $OUT/*_cpu16.log | tail -30; uptime
+pkill -9 -f "benchmarks/action_table.py.*robot.name=$R"
+save; cp $S/*${TAG}_cpu16.jsonl $OUT/; grep -v -i warn $OUT/*${TAG}_cpu16.log | tail -30; uptime
