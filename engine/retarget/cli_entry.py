@@ -24,16 +24,17 @@ from engine.config import RetargetConfig
 from engine.episode import read_episode
 from engine.robots import Embodiment, get_robot
 
-from .retarget import RetargetResult, build_hand_model, retarget_hand
+from .retarget import HandModel, RetargetResult, build_hand_model, retarget_hand
 
 NPZ_NAME = "retarget.npz"
 JSON_NAME = "retarget.json"
 OVERLAY_NAME = "overlay.mp4"
 
 
-def count_self_collisions(res: RetargetResult) -> int:
-    """Frames of ``res.q_ref`` with a penetrating contact between two robot hand geoms."""
-    hand = build_hand_model(res.side, get_robot(res.robot))
+def count_self_collisions(res: RetargetResult, hand: HandModel | None = None) -> int:
+    """Frames of ``res.q_ref`` with a penetrating contact between two robot hand geoms
+    (``hand``: the standalone model of ``res``'s robot and side, built when not given)."""
+    hand = hand or build_hand_model(res.side, get_robot(res.robot))
     data = mujoco.MjData(hand.model)
     bad = 0
     for q in res.q_ref:
@@ -45,27 +46,28 @@ def count_self_collisions(res: RetargetResult) -> int:
 
 def count_limit_violations(res: RetargetResult, tol: float = 1e-9) -> int:
     """Finger joint values outside their range (count over frames × joints)."""
-    hand = build_hand_model(res.side, get_robot(res.robot))
-    f = hand.robot.group("fingers")
+    robot = get_robot(res.robot)
+    f = robot.group("fingers")
     q = res.q_ref[:, f]
-    return int(((q < hand.joint_lower[f] - tol) | (q > hand.joint_upper[f] + tol)).sum())
+    return int(((q < robot.lower[f] - tol) | (q > robot.upper[f] + tol)).sum())
 
 
-def summarize(res: RetargetResult, seconds: float) -> dict:
-    """JSON-able numbers of one hand's result (metres, degrees, frames per second)."""
+def summarize(res: RetargetResult, seconds: float, hand: HandModel | None = None) -> dict:
+    """JSON-able numbers of one hand's result (metres, degrees, frames per second);
+    ``hand``: the model it was retargeted with (built again when not given)."""
     err = res.tip_err_m
-    g = get_robot(res.robot).groups
-    return dict(robot=res.robot,
-        frames=int(len(res.q_ref)), scale=float(res.scale),
+    grp = get_robot(res.robot).groups
+    return dict(
+        robot=res.robot, frames=int(len(res.q_ref)), scale=float(res.scale),
         tip_err_median_m=float(np.median(err)), tip_err_p90_m=float(np.percentile(err, 90)),
         wrist_rot_err_median_deg=float(np.degrees(np.median(res.wrist_rot_err_rad))),
-        max_finger_step_rad=float(np.abs(np.diff(res.q_ref[:, g["fingers"]], axis=0)).max(
+        max_finger_step_rad=float(np.abs(np.diff(res.q_ref[:, grp["fingers"]], axis=0)).max(
             initial=0.0)),
-        max_wrist_angle_step_rad=float(np.abs(np.diff(res.q_ref[:, g["wrist_rot"]], axis=0)).max(
+        max_wrist_angle_step_rad=float(np.abs(np.diff(res.q_ref[:, grp["wrist_rot"]], axis=0)).max(
             initial=0.0)),
         collision_backoffs=int(res.collision_backoffs),
         joint_limit_violations=count_limit_violations(res),
-        self_collisions=count_self_collisions(res),
+        self_collisions=count_self_collisions(res, hand),
         gaps=[list(g) for g in res.gaps], fps=float(len(res.q_ref) / max(seconds, 1e-9)))
 
 
@@ -89,10 +91,10 @@ def run_retarget(episode_dir: str | Path, out_dir: str | Path,
     try:
         for side, k in zip(ep.meta.hands, ep.meta.hand_slots):
             t0 = time.perf_counter()
+            hand = build_hand_model(side, rob)
             res = retarget_hand(ep.hands.keypoints[:, k], ep.hands.wrist_pose[:, k],
-                                ep.hands.confidence[:, k], side, cfg,
-                                hand=build_hand_model(side, rob))
-            hands[side] = summarize(res, time.perf_counter() - t0)
+                                ep.hands.confidence[:, k], side, cfg, hand=hand)
+            hands[side] = summarize(res, time.perf_counter() - t0, hand)
             arrays.update({f"{side}_q_ref": res.q_ref, f"{side}_tip_pos_m": res.tip_pos_m,
                            f"{side}_tip_target_m": res.tip_target_m,
                            f"{side}_palm_pos_m": res.palm_pos_m,
