@@ -201,3 +201,35 @@ def test_solver_presets() -> None:
     assert (dr.rollouts, dr.pair_margin_m, dr.workspace_xy_m, dr.mass_scale) == (
         8, (-0.005, 0.005), (-0.015, 0.015), (0.8, 1.2))
     assert (m.noise_pos_m, m.noise_rot_rad, m.noise_joint_rad) == (0.045, 1.0, 0.8)
+
+
+def test_policy_config_loads_through_the_engine_loader(tmp_path):
+    """The policy config uses the engine config's loader: a ``policy:`` section or bare fields,
+    ``policy.``-prefixed or bare overrides, and one line per defect naming its source."""
+    from engine.policy.train import load_policy_config
+
+    bare = tmp_path / "bare.yaml"
+    bare.write_text("hidden_dim: 64\nimage_size_px: [48, 64]\n")
+    nested = tmp_path / "nested.yaml"
+    nested.write_text("policy:\n  hidden_dim: 64\n  image_size_px: [48, 64]\n")
+    a = load_policy_config(bare)
+    assert a == load_policy_config(nested)
+    assert (a.hidden_dim, tuple(a.image_size_px)) == (64, (48, 64))
+    assert load_policy_config(None, ["policy.lr=1e-3", "heads=2"]).lr == 1e-3
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("hidden_dimm: 64\nheads: many\n")
+    with pytest.raises(ConfigError) as info:
+        load_policy_config(bad, ["lr=fast"])
+    lines = info.value.problems
+    assert any(ln.startswith(f"{bad}: hidden_dimm: unknown key (known: ") for ln in lines), lines
+    assert any(ln.startswith(f"{bad}: heads: expected an integer") for ln in lines), lines
+    assert any(ln.startswith("override: lr: expected a number") for ln in lines), lines
+    with pytest.raises(ConfigError, match="expected key=value .e.g. hidden_dim=64"):
+        load_policy_config(None, ["hidden_dim"])
+    listed = tmp_path / "list.yaml"
+    listed.write_text("- 1\n")
+    with pytest.raises(ConfigError, match="top level must be a mapping of PolicyConfig fields"):
+        load_policy_config(listed)
+    with pytest.raises(ConfigError, match="config file not found"):
+        load_policy_config(tmp_path / "missing.yaml")

@@ -11,7 +11,7 @@ import json
 import re
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import yaml
 from pydantic import BaseModel, ValidationError
@@ -22,6 +22,7 @@ from .models import EngineConfig
 
 OVERRIDE = "override"  # source label of problems caused by a key=value override
 _Loc = tuple[str | int, ...]
+M = TypeVar("M", bound=BaseModel)
 
 
 class ConfigError(EgoEngineError):
@@ -51,24 +52,42 @@ def parse_value(text: str) -> Any:
 def load_config(path: str | Path | None = None, overrides: Sequence[str] = ()) -> EngineConfig:
     """The validated config: model defaults, then the YAML file at ``path`` (if given), then
     the ``overrides`` (``"synth.width=320"``) in order. Raises :class:`ConfigError`."""
-    data: dict[str, Any] = _read_yaml(Path(path)) if path is not None else {}
+    return load_model(EngineConfig, path, overrides)
+
+
+def load_model(model: type[M], path: str | Path | None = None, overrides: Sequence[str] = (),
+               *, section: str | None = None, example: str = "synth.width=320") -> M:
+    """Any pydantic config ``model`` loaded as :func:`load_config` loads the engine's: its
+    defaults, then the YAML file at ``path``, then ``key=value`` overrides, every defect one
+    line naming its source and dotted key. With ``section`` (e.g. ``"policy"``) the file may
+    hold the fields under that one top-level key, and an override's key may carry it as a
+    prefix (``policy.hidden_dim=64``). ``example`` is the override shown in error hints."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        hint = (f"{model.__name__} fields (e.g. '{example.split('=')[0]}: ...')" if section
+                else "sections (e.g. 'synth:')")
+        data = _read_yaml(Path(path), hint)
+        if section is not None and set(data) == {section} and isinstance(data[section], dict):
+            data = data[section]
     problems: list[str] = []
     overridden: list[_Loc] = []
     for item in overrides:
-        loc = _apply_override(data, item, problems)
+        if section is not None:
+            item = item.strip().removeprefix(section + ".")
+        loc = _apply_override(data, item, problems, example)
         if loc is not None:
             overridden.append(loc)
     if problems:
         raise ConfigError(problems)
     try:
-        return EngineConfig.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as e:
         file_label = str(path) if path is not None else "config"
         lines = []
         for err in e.errors():
             loc = tuple(err["loc"])
             source = OVERRIDE if any(_related(loc, o) for o in overridden) else file_label
-            lines.append(f"{source}: {_dotted(loc)}: {_describe(err, loc)}")
+            lines.append(f"{source}: {_dotted(loc)}: {_describe(err, loc, model)}")
         raise ConfigError(lines) from None
 
 
@@ -85,7 +104,7 @@ def config_hash(section_model: BaseModel) -> str:
 
 
 # ------------------------------------------------------------------------------ helpers
-def _read_yaml(path: Path) -> dict[str, Any]:
+def _read_yaml(path: Path, hint: str = "sections (e.g. 'synth:')") -> dict[str, Any]:
     """Top-level mapping of the YAML file (empty file: ``{}``)."""
     try:
         text = path.read_text(encoding="utf-8")
@@ -105,17 +124,18 @@ def _read_yaml(path: Path) -> dict[str, Any]:
     if data is None:
         return {}
     if not isinstance(data, dict):
-        raise ConfigError([f"{path}: top level must be a mapping of sections "
-                           f"(e.g. 'synth:'), got {_type_name(data)}"])
+        raise ConfigError([f"{path}: top level must be a mapping of {hint}, "
+                           f"got {_type_name(data)}"])
     return data
 
 
-def _apply_override(data: dict[str, Any], item: str, problems: list[str]) -> _Loc | None:
+def _apply_override(data: dict[str, Any], item: str, problems: list[str],
+                    example: str = "synth.width=320") -> _Loc | None:
     """Set ``key=value`` into ``data``; on a defect append a problem and return None."""
     key, sep, text = item.partition("=")
     key = key.strip()
     if not sep:
-        problems.append(f"{OVERRIDE}: {item!r}: expected key=value (e.g. synth.width=320)")
+        problems.append(f"{OVERRIDE}: {item!r}: expected key=value (e.g. {example})")
         return None
     parts = key.split(".")
     if any(not p.strip() for p in parts):
@@ -173,9 +193,9 @@ def _type_name(v: Any) -> str:
     return _TYPE_NAMES.get(type(v), _show(v))
 
 
-def _model_at(loc: _Loc) -> type[BaseModel] | None:
-    """The model class holding the keys at ``loc`` (``()`` is the top level)."""
-    model: type[BaseModel] = EngineConfig
+def _model_at(loc: _Loc, root: type[BaseModel] = EngineConfig) -> type[BaseModel] | None:
+    """The model class holding the keys at ``loc`` (``()`` is ``root``)."""
+    model: type[BaseModel] = root
     for part in loc:
         field = model.model_fields.get(part) if isinstance(part, str) else None
         ann = field.annotation if field is not None else None
@@ -196,11 +216,11 @@ _EXPECTED = {
 }
 
 
-def _describe(err: Any, loc: _Loc) -> str:
+def _describe(err: Any, loc: _Loc, root: type[BaseModel] = EngineConfig) -> str:
     """One pydantic error as a short sentence (without source and key)."""
     kind, ctx, got = err["type"], err.get("ctx") or {}, err.get("input")
     if kind == "extra_forbidden":
-        model = _model_at(loc[:-1])
+        model = _model_at(loc[:-1], root)
         known = ", ".join(model.model_fields) if model is not None else "?"
         return f"unknown key (known: {known})"
     if kind in _EXPECTED:

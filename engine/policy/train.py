@@ -50,10 +50,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
-from engine.config.loader import OVERRIDE, ConfigError, parse_value
+from engine.config.loader import load_model
 from engine.errors import EgoEngineError
 from engine.store.artifacts import ArtifactStore
 from engine.store.backends import fsync_dir, is_url, write_file_atomic
@@ -151,52 +150,9 @@ def load_policy_config(path: str | os.PathLike[str] | None = None,
                        overrides: Sequence[str] = ()) -> PolicyConfig:
     """A :class:`PolicyConfig`: defaults, then the YAML file at ``path`` (a mapping of its
     fields, optionally under a top-level ``policy:`` key), then ``key=value`` overrides
-    (``hidden_dim=64``, ``image_size_px=[48,64]``). Raises :class:`ConfigError`, one line
-    per problem naming the file or ``override`` and the key."""
-    data: dict[str, Any] = {}
-    label = str(path) if path is not None else "config"
-    if path is not None:
-        try:
-            loaded = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ConfigError([f"{path}: config file not found"]) from None
-        except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
-            raise ConfigError([f"{path}: cannot read the policy config: "
-                               f"{str(e).splitlines()[0]}"]) from None
-        if isinstance(loaded, dict) and set(loaded) == {"policy"}:
-            loaded = loaded["policy"]
-        if loaded is not None and not isinstance(loaded, dict):
-            raise ConfigError([f"{path}: top level must be a mapping of PolicyConfig fields "
-                               f"(e.g. 'hidden_dim: 64'), got {type(loaded).__name__}"])
-        data.update(loaded or {})
-    problems: list[str] = []
-    overridden: set[str] = set()
-    for item in overrides:
-        key, sep, text = item.partition("=")
-        key = key.strip().removeprefix("policy.")
-        if not sep or not key:
-            problems.append(f"{OVERRIDE}: {item!r}: expected key=value (e.g. hidden_dim=64)")
-            continue
-        try:
-            data[key] = parse_value(text)
-        except yaml.YAMLError as e:
-            problems.append(f"{OVERRIDE}: {key}: cannot parse value {text!r}: "
-                            f"{str(e).splitlines()[0]}")
-            continue
-        overridden.add(key)
-    if problems:
-        raise ConfigError(problems)
-    try:
-        return PolicyConfig.model_validate(data)
-    except ValidationError as e:
-        lines = []
-        for err in e.errors():
-            loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
-            source = OVERRIDE if str(err["loc"][0] if err["loc"] else "") in overridden \
-                else label
-            what = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
-            lines.append(f"{source}: {loc}: {what}")
-        raise ConfigError(lines) from None
+    (``hidden_dim=64``, ``image_size_px=[48,64]``). Raises :class:`engine.config.ConfigError`, one line
+    per problem naming the file or ``override`` and the key (the engine config's loader)."""
+    return load_model(PolicyConfig, path, overrides, section="policy", example="hidden_dim=64")
 
 
 # ---------------------------------------------------------------------------- plan / key
