@@ -25,7 +25,7 @@ from engine.robots import get_robot
 
 from .stage import Stage, StageContext
 
-__all__ = ["COMMIT", "RENDER"]
+__all__ = ["COMMIT", "RENDER", "solved_columns"]
 
 
 def _render(ctx: StageContext) -> dict[str, Any]:
@@ -37,26 +37,37 @@ def _render(ctx: StageContext) -> dict[str, Any]:
     return s
 
 
+def solved_columns(sol: SolveArtifact, ren: RenderArtifact,
+                   frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """(proprio [N,nq], action [N,nu]) float32 of the solved trajectory, as the commit stage
+    stores them (sim frame; wrist x, y, z in m, roll, pitch, yaw and fingers in rad).
+    proprio_t is the simulated robot joints at video frame t (render's states: frame 0 the
+    initial state, frame t the state after control step t); action_t the command that leads
+    from frame t to t + 1 (``ctrl[t]``); past an early termination (NaN rows) or the end of
+    the trajectory the last command is held, as the states are."""
+    from engine.visual.robot import finite_steps
+
+    ctrl, states = sol.ctrl, ren.states
+    proprio = states[:, :get_robot(sol.robot).nq]  # the robot's joints lead qpos
+    action = np.empty((frames, ctrl.shape[1]))
+    n = min(finite_steps(ctrl), frames)
+    action[:n] = ctrl[:n]
+    action[n:] = ctrl[n - 1] if n else states[0, :ctrl.shape[1]]
+    return proprio.astype(np.float32), action.astype(np.float32)
+
+
 def _commit(ctx: StageContext) -> dict[str, Any]:
     import subprocess
 
     from engine.store.store import DatasetStore
-    from engine.visual.robot import finite_steps
 
     ep = read_episode(ctx.input_dir("episode"), validate=False)
     sol = SolveArtifact.read(ctx.input_dir("solve"))
     ren = RenderArtifact.read(ctx.input_dir("render"))
-    ctrl, robot = sol.ctrl, get_robot(sol.robot)
-    states, T_world_obj, names = ren.states, ren.T_world_obj, ren.object_names
+    robot = get_robot(sol.robot)
+    T_world_obj, names = ren.T_world_obj, ren.object_names
     N = ep.num_frames
-    # the robot's joints lead qpos: wrist x, y, z (m), roll, pitch, yaw (rad), fingers (rad)
-    proprio = states[:, :robot.nq]
-    # the command that leads from frame t to t + 1; past an early termination (NaN rows)
-    # or the end of the trajectory the last command is held, as the states are
-    action = np.empty((N, ctrl.shape[1]))
-    n = min(finite_steps(ctrl), N)
-    action[:n] = ctrl[:n]
-    action[n:] = ctrl[n - 1] if n else states[0, :ctrl.shape[1]]
+    proprio, action = solved_columns(sol, ren, N)
     rgb = ren.frames  # lossless, exactly what render drew
     assert rgb is not None
     if len(rgb) != N:
@@ -80,7 +91,7 @@ def _commit(ctx: StageContext) -> dict[str, Any]:
     assert isinstance(ctx.config, StoreConfig)  # url None: the store beside the artifacts
     store = DatasetStore(ctx.config.url or ctx.artifacts.root)
     attempt = store.write_episode(
-        ep.id, rgb=rgb, proprio=proprio.astype(np.float32), action=action.astype(np.float32),
+        ep.id, rgb=rgb, proprio=proprio, action=action,
         object_poses=T_world_obj, object_names=names, robot_visible_mask=ren.robot_mask,
         fps=ep.fps, source=ep.meta.source, task=ep.meta.task, metrics=metrics,
         provenance=provenance, robot_type=robot.robot_type,
