@@ -5,9 +5,8 @@ names everywhere, ``full`` identical to the committed episode, re-builds skipped
 errors; and the downstream benchmark's smoke run (benchmarks/downstream.py).
 
 Two tiny synthetic mustard episodes are converted once per module (Replay, OpenCV
-inpainting, no previews)
-through the convert flow's stages (``engine.pipeline.run_stage``, as the flow's tasks run
-them), about 45 s."""
+inpainting, no previews) through the convert flow's stages (``engine.pipeline.run_stage``,
+as the flow's tasks run them)."""
 
 from __future__ import annotations
 

@@ -6,6 +6,8 @@ deployments of prefect.yaml and a process worker.
    rendered by the UI), wait for it to complete, find the episode in the store.
 2. A run with one broken episode ends Failed; fix the episode, click Retry on the run's
    page: only that episode's stages run again (the good one's artifacts are untouched).
+3. Start a train run from the ``train`` deployment's form (``TrainParams``) on a small
+   store, wait for it to complete, find the model folder it was asked to write.
 
 Needs ``chromium`` (``make test`` installs Debian's package when root) and the
 ``playwright`` Python package (test extra); without chromium the module is skipped.
@@ -90,16 +92,25 @@ def _runs(api: str, dep_id: str) -> list[str]:
         "deployments": {"id": {"any_": [dep_id]}}})]
 
 
+def _fill(pg, label: str, value: str) -> None:
+    _prop(pg, label).locator("input, textarea").first.fill(value)
+
+
 def _run_from_form(pg, ui: str, api: str, dep_id: str, videos: list[str], store: str) -> str:
-    """Fill the deployment's run form and submit; returns the new flow run's id."""
+    """Fill the convert deployment's run form and submit; returns the new flow run's id."""
     known = set(_runs(api, dep_id))
     pg.goto(f"{ui}/deployments/deployment/{dep_id}/run")
     pg.get_by_text("Videos", exact=True).wait_for()
     _dismiss_popups(pg)
     _fill_list(pg, "Videos", videos)
-    _prop(pg, "Store").locator("input, textarea").first.fill(store)
+    _fill(pg, "Store", store)
     _fill_list(pg, "Overrides", FAST)
-    _prop(pg, "Retries").locator("input").first.fill("0")
+    _fill(pg, "Retries", "0")
+    return _submit(pg, api, dep_id, known)
+
+
+def _submit(pg, api: str, dep_id: str, known: set[str]) -> str:
+    """Click the form's Submit; returns the id of the flow run it created."""
     pg.get_by_role("button", name="Submit").click()
     deadline = time.monotonic() + 60
     while not (new := set(_runs(api, dep_id)) - known):
@@ -175,3 +186,39 @@ def test_retry_a_failed_run_reruns_only_the_failed_episode(deployed, page) -> No
         assert len(after[s]) == 2, s  # the fixed episode ran
         for key, mtime in before[s].items():
             assert after[s][key] == mtime, (s, key)  # the good one was not recomputed
+
+
+def test_train_from_the_ui_form(deployed, page) -> None:
+    from engine.policy.io import load_policy
+    from engine.store.store import DatasetStore
+    from tests.test_train import TINY_SET, write
+
+    ui, api, tmp, _ = deployed
+    dep_id = next(d["id"] for d in _api(api, "/deployments/filter") if d["name"] == "train")
+    store, model = tmp / "train_store", tmp / "model_ui"
+    ds = DatasetStore(store, create=True)
+    write(ds, "m0", 0, 6)
+    write(ds, "m1", 1, 5)
+    t0 = time.monotonic()
+    known = set(_runs(api, dep_id))
+    page.goto(f"{ui}/deployments/deployment/{dep_id}/run")
+    page.get_by_text("Checkpoint Every", exact=True).wait_for()
+    _dismiss_popups(page)
+    _fill(page, "Store", str(store))
+    _fill(page, "Out", str(model))
+    _fill(page, "Steps", "3")
+    _fill(page, "Checkpoint Every", "2")
+    _fill_list(page, "Overrides", TINY_SET)
+    _fill(page, "Num Workers", "0")
+    _fill(page, "Retries", "0")
+    run_id = _submit(page, api, dep_id, known)
+    fr = _wait_state(api, run_id, {"COMPLETED", "FAILED", "CRASHED"}, 300)
+    assert fr["state_type"] == "COMPLETED", fr["state"]
+    params = fr["parameters"]["params"]
+    assert (params["store"], params["out"], params["steps"]) == (str(store), str(model), 3)
+    page.goto(f"{ui}/runs/flow-run/{run_id}")
+    page.get_by_text("Completed").first.wait_for()
+    record = json.loads((model / "train.json").read_text())  # the model folder is there
+    assert record["steps"] == 3 and record["episodes"] == ["m0", "m1"]
+    assert load_policy(model).stats.action.names == [f"a{i}" for i in range(4)]
+    print(f"train from the UI form: {time.monotonic() - t0:.1f} s from the form to the model")
