@@ -71,7 +71,8 @@ def test_each_source_has_its_frames_actions_and_the_same_names(converted: Path,
         ret = RetargetArtifact.read(art.stage_dir("retarget"))
         twin = TwinArtifact.read(art.stage_dir("twin"), hand_masks=False)
         sol = SolveArtifact.read(art.stage_dir("solve"))
-        q = transform_q(ret.hands[sol.summary.get("side", "right")].q_ref, twin.T_sim_world).astype(np.float32)
+        q_ref = ret.hands[sol.summary.get("side", "right")].q_ref
+        q = transform_q(q_ref, twin.T_sim_world).astype(np.float32)
         assert ren.frames is not None and not np.array_equal(ren.frames, human)
         for name, path in built.items():
             got = DatasetStore(path, read_only=True).open_episode(eid)

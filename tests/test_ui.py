@@ -111,6 +111,7 @@ def _run_from_form(pg, ui: str, api: str, dep_id: str, videos: list[str], store:
 
 def _submit(pg, api: str, dep_id: str, known: set[str]) -> str:
     """Click the form's Submit; returns the id of the flow run it created."""
+    _dismiss_popups(pg)  # the community popup may have come up while the form was filled
     pg.get_by_role("button", name="Submit").click()
     deadline = time.monotonic() + 60
     while not (new := set(_runs(api, dep_id)) - known):
@@ -202,9 +203,10 @@ def test_train_from_the_ui_form(deployed, page) -> None:
     t0 = time.monotonic()
     known = set(_runs(api, dep_id))
     page.goto(f"{ui}/deployments/deployment/{dep_id}/run")
-    page.get_by_text("Checkpoint Every", exact=True).wait_for()
+    page.get_by_text("Store", exact=True).wait_for()
     _dismiss_popups(page)
     _fill(page, "Store", str(store))
+    _prop(page, "Out").get_by_role("button", name="str").click()  # str | None: pick str
     _fill(page, "Out", str(model))
     _fill(page, "Steps", "3")
     _fill(page, "Checkpoint Every", "2")
