@@ -21,9 +21,9 @@ the training seeds and from the suite's dev 0-4 / held-out 1000-1004).
     python benchmarks/downstream.py --root benchmarks/.downstream --tasks mustard,drawer \
         --demos 20 --steps 3000 --trials 20 --device auto --jobs 8 \
         --json benchmarks/results/downstream.json
-    # a smoke run (2-core CPU, about a minute without evaluation; Replay, tiny policy):
+    # a smoke run (Replay, tiny policy, --workers 0: 2 min 17 s on the shared 2-core box):
     python benchmarks/downstream.py --root /tmp/ds --tasks mustard --demos 2 --steps 3 \
-        --trials 1 --tiny --width 96 --height 72 --seconds 3 --mode replay \
+        --trials 1 --tiny --width 96 --height 72 --seconds 5.7 --mode replay --workers 0 \
         --json /tmp/ds/downstream.json
 
 Policy config: ``--policy-config`` (YAML) and ``--policy key=value`` overrides; ``--tiny``

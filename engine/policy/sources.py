@@ -39,7 +39,7 @@ one (the ``expert``: the solved controls replayed and rendered in the synthetic 
 is a frames function over :class:`EpisodeArtifacts` plus one entry.
 
     from engine.policy.sources import build_source_stores
-    stores = build_source_stores("work/store", "work/sources")   # {name: store path}
+    built = build_source_stores("work/store", "work/sources")  # {name: summary}, <name>/ stores
 """
 
 from __future__ import annotations
