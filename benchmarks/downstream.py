@@ -21,7 +21,7 @@ the training seeds and from the suite's dev 0-4 / held-out 1000-1004).
     python benchmarks/downstream.py --root benchmarks/.downstream --tasks mustard,drawer \
         --demos 20 --steps 3000 --trials 20 --device auto --jobs 8 \
         --json benchmarks/results/downstream.json
-    # a smoke run (Replay, tiny policy, --workers 0: 2 min 17 s on the shared 2-core box):
+    # a smoke run (Replay, tiny policy, --workers 0: 2-3.5 min on the shared 2-core box):
     python benchmarks/downstream.py --root /tmp/ds --tasks mustard --demos 2 --steps 3 \
         --trials 1 --tiny --width 96 --height 72 --seconds 5.7 --mode replay --workers 0 \
         --json /tmp/ds/downstream.json
@@ -137,7 +137,10 @@ def convert_all(episodes: Sequence[Path], work: Path, setting: str, config: str 
             _log(f"converted {rows[-1]['episode']}: sr {rows[-1]['sr']}, "
                  f"{'cached' if rows[-1]['cached'] else str(rows[-1]['seconds']) + ' s'}")
         return rows
-    with ProcessPoolExecutor(jobs) as pool:
+    import multiprocessing as mp
+
+    # spawn: the parent has MuJoCo (and maybe JAX) loaded, which a fork would copy mid-state
+    with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
         for row in pool.map(convert_episode, *zip(*args)):
             rows.append(row)
             _log(f"converted {row['episode']}: sr {row['sr']}")
