@@ -191,11 +191,33 @@ class SimulatedEpisode:
     n: int
 
 
-def simulate_episode(task: str, seed: int, cfg: SynthConfig | None = None,
-                     seconds: float | None = None,
-                     progress: Progress | None = None) -> SimulatedEpisode:
-    """Sample the scene for (task, seed, cfg) and run the human's physics (no rendering).
-    Bad requests raise :class:`SynthError` before any physics (and before ``progress``)."""
+@dataclass
+class EpisodeDraw:
+    """The sampled, pre-physics part of an episode of (task, seed, config): the scene
+    (objects at their initial poses), the human hand, the appearance, the task plan and the
+    egocentric camera trajectory ``T_world_cam`` [n,4,4] (OpenCV, world frame). ``rng`` is
+    the episode's generator after these draws (the hand tracks draw from it next)."""
+
+    task: str
+    seed: int
+    spec: object
+    setup: object
+    hand: HandParams
+    style: SceneStyle
+    room: object
+    plan: object
+    K: np.ndarray
+    T_world_cam: np.ndarray
+    table_top_z: float
+    rng: np.random.Generator
+    n: int
+
+
+def draw_episode(task: str, seed: int, cfg: SynthConfig | None = None,
+                 seconds: float | None = None) -> EpisodeDraw:
+    """Sample everything of (task, seed, cfg) that comes before physics; no simulation.
+    Bad requests raise :class:`SynthError`. The robot world (``engine.synth.robot_world``)
+    starts from this, so it has the human episode's room, objects and camera."""
     cfg = cfg or SynthConfig()
     if task not in TASKS:
         raise SynthError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
@@ -224,22 +246,34 @@ def simulate_episode(task: str, seed: int, cfg: SynthConfig | None = None,
     # the textured room draws from its own stream: same layout and motion as "plain"
     room = (sample_room(np.random.default_rng([seed, TASKS.index(task), 1]))
             if cfg.room == "textured" else None)
-    info = build_world(setup.objects, hand, style, table_top_z=zt, fps=fps,
-                       substeps=cfg.substeps, width=cfg.width, height=cfg.height,
-                       fovy_deg=fovy_deg(K, cfg.height), stereo_baseline_m=cfg.stereo_baseline_m,
-                       hand_init_pos=plan(0.0)[0], room=room)
     t = np.arange(n) / fps
     hand_path = np.stack([plan(x)[0] for x in t])
     workspace = np.array([0.0, 0.3, zt])
     T_world_cam = head_trajectory(rng, t, hand_path, workspace,
                                   eye_height_m=float(rng.uniform(*cfg.eye_height_range_m)))
-    sim = HumanSim(info, plan, T_world_cam, fps, hand.scale)
+    return EpisodeDraw(task, seed, spec, setup, hand, style, room, plan, K, T_world_cam, zt,
+                       rng, n)
+
+
+def simulate_episode(task: str, seed: int, cfg: SynthConfig | None = None,
+                     seconds: float | None = None,
+                     progress: Progress | None = None) -> SimulatedEpisode:
+    """Sample the scene for (task, seed, cfg) and run the human's physics (no rendering).
+    Bad requests raise :class:`SynthError` before any physics (and before ``progress``)."""
+    cfg = cfg or SynthConfig()
+    e = draw_episode(task, seed, cfg, seconds)
+    info = build_world(e.setup.objects, e.hand, e.style, table_top_z=e.table_top_z,
+                       fps=cfg.fps, substeps=cfg.substeps, width=cfg.width, height=cfg.height,
+                       fovy_deg=fovy_deg(e.K, cfg.height),
+                       stereo_baseline_m=cfg.stereo_baseline_m,
+                       hand_init_pos=e.plan(0.0)[0], room=e.room)
+    sim = HumanSim(info, e.plan, e.T_world_cam, cfg.fps, e.hand.scale)
     if progress:
-        progress(0, n, "physics")
-    res = sim.run(n, spec.contact_pairs)
-    success = spec.success(setup, res.record)
-    return SimulatedEpisode(task, seed, spec, setup, hand, plan, info, sim, res, success, K,
-                            T_world_cam, zt, rng, n)
+        progress(0, e.n, "physics")
+    res = sim.run(e.n, e.spec.contact_pairs)
+    success = e.spec.success(e.setup, res.record)
+    return SimulatedEpisode(task, seed, e.spec, e.setup, e.hand, e.plan, info, sim, res,
+                            success, e.K, e.T_world_cam, e.table_top_z, e.rng, e.n)
 
 
 def synthesize(task: str, seed: int, out_dir: str | Path, cfg: SynthConfig | None = None,

@@ -9,6 +9,7 @@ orientation is ``R_world_cam(OpenCV) @ diag(1, -1, -1)``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import mujoco
 import numpy as np
@@ -215,13 +216,17 @@ def _add_object(spec: mujoco.MjSpec, obj: SynthObject) -> None:
         g.density = obj.mass_kg / vol
 
 
-def build_world(objects: list[SynthObject], hand: HandParams, style: SceneStyle, *,
+def build_world(objects: list[SynthObject], hand: HandParams | None, style: SceneStyle, *,
                 table_top_z: float, fps: float, substeps: int, width: int, height: int,
                 fovy_deg: float, stereo_baseline_m: float,
-                hand_init_pos=(0.3, -0.15, 0.95), room: RoomStyle | None = None) -> WorldInfo:
+                hand_init_pos=(0.3, -0.15, 0.95), room: RoomStyle | None = None,
+                add_agent: Callable[[mujoco.MjSpec], object] | None = None) -> WorldInfo:
     """Compile the world: table, objects, human hand/arm, head camera pair, lights;
     ``room`` (None = the plain world: no walls, checker/flat table, flat floor) adds the
-    textured room: walls, ceiling, wood table, textured floor, skin and fabric."""
+    textured room: walls, ceiling, wood table, textured floor, skin and fabric.
+    ``hand`` None leaves the human out (``WorldInfo.hand`` is then empty);
+    ``add_agent(spec)`` adds something else before compiling (the robot hand of
+    ``engine.synth.robot_world``)."""
     spec = mujoco.MjSpec()
     spec.modelname = "egoengine_synth"
     spec.compiler.degree = False  # radians everywhere (camera fovy stays in degrees)
@@ -319,9 +324,13 @@ def build_world(objects: list[SynthObject], hand: HandParams, style: SceneStyle,
             ex = spec.add_exclude()
             ex.bodyname1 = obj.name
             ex.bodyname2 = other
-    hand_info = add_human_hand(spec, hand, init_pos=hand_init_pos)
-    if room is not None:
-        _dress_human(spec, hand_info["prefix"], hand)
+    hand_info: dict = {}
+    if hand is not None:
+        hand_info = add_human_hand(spec, hand, init_pos=hand_init_pos)
+        if room is not None:
+            _dress_human(spec, hand_info["prefix"], hand)
+    if add_agent is not None:
+        add_agent(spec)
     # the human arm never collides with the head body (no geoms there anyway)
     model = spec.compile()
 
@@ -331,6 +340,8 @@ def build_world(objects: list[SynthObject], hand: HandParams, style: SceneStyle,
         bid = model.body(obj.name).id
         info.object_body_ids[obj.name] = bid
         info.object_geom_ids[obj.name] = [g for g in range(model.ngeom) if model.geom_bodyid[g] == bid]
+    if hand is None:
+        return info
     prefix = hand_info["prefix"]
     for g in range(model.ngeom):
         name = model.geom(g).name
