@@ -3,8 +3,9 @@
 ``configuration`` (:class:`PolicyConfig`, pydantic only) is imported eagerly; the torch
 modules load on first access: ``modeling`` (:class:`FlowMatchingPolicy`, ``train_step``),
 ``normalize`` (:func:`compute_stats`, :class:`NormStats`), ``io`` (``save_policy`` /
-``load_policy``, safetensors + JSON), ``data`` (:func:`policy_dataset`) and ``train``
-(:func:`train_policy`: selection, cache key, checkpoints, the loop).
+``load_policy``, safetensors + JSON), ``data`` (:func:`policy_dataset`), ``train``
+(:func:`train_policy`: selection, cache key, checkpoints, the loop) and ``evaluate``
+(:func:`evaluate_policy`: closed-loop trials in the robot world, SR, video grid).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ _LAZY = {
     "save_policy": "io", "load_policy": "io", "load_resnet18_state_dict": "io",
     "policy_dataset": "data",
     "train_policy": "train", "EpisodeSelection": "train", "load_policy_config": "train",
+    "evaluate_policy": "evaluate", "EvalConfig": "evaluate", "run_trial": "evaluate",
 }
 
 __all__ = ["PolicyConfig", *_LAZY]
