@@ -6,6 +6,8 @@
 # or `prefect deployment run convert/convert --param params='{"videos": [...], "store": ...}'`.
 # Training: Deployments -> train/train, or
 #   `prefect deployment run train/train --param params='{"store": ..., "out": ..., "steps": 1000}'`.
+# Evaluation: Deployments -> evaluate/evaluate, or
+#   `prefect deployment run evaluate/evaluate --param params='{"model": ..., "task": "mustard", "trials": 10}'`.
 name: egoengine
 prefect-version: 3.9.4
 
@@ -46,6 +48,19 @@ deployments:
       training code version. Runs on CUDA when the worker has it.
     entrypoint: flows/train.py:train
     tags: [egoengine, train]
+    work_pool:
+      name: egoengine-process
+      work_queue_name: default
+    parameters: {}
+  - name: evaluate
+    description: >-
+      Evaluate a trained policy closed loop in the synthetic world: per trial a fresh world
+      of (task, seed) with the robot hand in the human's place, the policy driving it from
+      the egocentric camera, the task's own success rule; eval.json (per-trial success, SR
+      with a Wilson 95 % interval), a video grid and a contact sheet. The policy runs on
+      CUDA when the worker has it.
+    entrypoint: flows/evaluate.py:evaluate
+    tags: [egoengine, evaluate]
     work_pool:
       name: egoengine-process
       work_queue_name: default

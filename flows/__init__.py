@@ -1,8 +1,10 @@
 """Prefect flows: short, and read like the pipeline diagram. ``convert`` turns episode
 folders into robot demonstrations (see flows/convert.py for the DAG and what is wired);
-``flows.train`` trains a policy on a store's episodes (import it from there).
+``flows.train`` trains a policy on a store's episodes and ``flows.evaluate`` evaluates one
+closed loop in the synthetic world (import them from there).
 
-``flows.cli`` adds ``egoengine convert`` and ``egoengine train`` to the command line. The flow's names below load on
+``flows.cli`` adds ``egoengine convert``, ``egoengine train`` and ``egoengine evaluate`` to
+the command line. The flow's names below load on
 first use, so importing ``flows.cli`` (every ``egoengine`` call does) does not import Prefect.
 """
 

@@ -1,10 +1,12 @@
-"""``egoengine convert`` and ``egoengine train``: the flows as commands of the CLI.
+"""``egoengine convert``, ``egoengine train`` and ``egoengine evaluate``: the flows as
+commands of the CLI.
 
-The package registers :func:`register` (convert) and :func:`register_train` (train) as the
-entry points ``convert`` / ``train`` of the group ``egoengine.commands`` (pyproject.toml),
-where ``engine.cli`` finds them: the engine never imports ``flows``. Importing this module
-imports neither Prefect nor the flows (every ``egoengine`` call imports it to build the
-parser); :func:`cmd_convert` / :func:`cmd_train` do.
+The package registers :func:`register` (convert), :func:`register_train` (train) and
+:func:`register_evaluate` (evaluate) as the entry points ``convert`` / ``train`` /
+``evaluate`` of the group ``egoengine.commands`` (pyproject.toml), where ``engine.cli``
+finds them: the engine never imports ``flows``. Importing this module imports neither
+Prefect nor the flows (every ``egoengine`` call imports it to build the parser);
+:func:`cmd_convert` / :func:`cmd_train` / :func:`cmd_evaluate` do.
 """
 
 from __future__ import annotations
@@ -23,8 +25,8 @@ from engine.cli import (EXIT_FAILED, EXIT_OK, Progress, SubParsers, UsageError,
                         check_output_folder, print_table)
 from engine.config import load_config
 
-__all__ = ["TrainBar", "cmd_convert", "cmd_train", "register", "register_train",
-           "split_paths_and_overrides"]
+__all__ = ["TrainBar", "cmd_convert", "cmd_evaluate", "cmd_train", "register",
+           "register_evaluate", "register_train", "split_paths_and_overrides"]
 
 _OVERRIDE_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z0-9_]+)*=")
 
@@ -314,4 +316,93 @@ def cmd_train(args: argparse.Namespace) -> int:
                     [(str(summary["out"]), summary["status"], str(summary["steps"]),
                       f"{summary['final_loss']:.4f}", summary["device"],
                       f"{summary['seconds']:.1f}")])
+    return EXIT_OK
+
+
+# ------------------------------------------------------------------ egoengine evaluate
+def register_evaluate(sub: SubParsers) -> None:
+    """Add ``evaluate`` to the subparsers ``sub`` of ``egoengine``."""
+    p = sub.add_parser(
+        "evaluate", help="evaluate a policy closed loop in the synthetic world (Prefect flow)",
+        usage="egoengine evaluate --model MODEL --task T [--trials N] [--seed-start S] "
+              "[--out DIR] [--n-action-steps N] [--max-steps N] [--device auto|cpu|cuda] "
+              "[--config FILE] [--set key=value ...] [--json]",
+        description="Run the evaluate flow: per trial a fresh synthetic world of (task, "
+        "seed) with the robot hand in the human's place, the policy driving it closed loop "
+        "from the egocentric camera, the task's own success rule. Writes eval.json (per-"
+        "trial success, SR with a Wilson 95%% interval), grid.mp4 and contact_sheet.png "
+        "into --out. Runs in Prefect's ephemeral mode unless PREFECT_API_URL names a "
+        "server.")
+    p.add_argument("--model", required=True, metavar="MODEL",
+                   help="model folder written by egoengine train")
+    p.add_argument("--task", required=True, choices=("mustard", "drawer", "hammer", "flower"))
+    p.add_argument("--trials", type=int, default=10, metavar="N",
+                   help="trials, one seed each (default 10)")
+    p.add_argument("--seed-start", type=int, default=2000, metavar="S",
+                   help="first seed (default 2000: disjoint from the training seeds)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default MODEL-eval-TASK)")
+    p.add_argument("--n-action-steps", type=int, metavar="N",
+                   help="actions executed per sampled chunk (default: the chunk length)")
+    p.add_argument("--max-steps", type=int, metavar="N",
+                   help="control steps per trial (default: the human episode's length)")
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+                   help="auto (default): CUDA for the policy when available")
+    p.add_argument("--config", metavar="FILE",
+                   help="YAML preset whose synth section sizes the world")
+    p.add_argument("--set", action="append", default=[], metavar="key=value", dest="set",
+                   help="a dotted preset override, e.g. --set synth.width=320 (repeatable)")
+    p.add_argument("--json", action="store_true", help="print the eval.json record")
+    p.set_defaults(func=cmd_evaluate)
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """``egoengine evaluate --model M --task T``: checks (model, config, out), then the flow
+    with one progress line per trial on stderr, then the SR table."""
+    for flag, value, least in (("--trials", args.trials, 1), ("--seed-start",
+                               args.seed_start, 0), ("--n-action-steps",
+                               args.n_action_steps, 1), ("--max-steps", args.max_steps, 1)):
+        if value is not None and value < least:
+            raise UsageError(f"{flag} must be >= {least}, got {value}")
+    from engine.policy.evaluate import EvalError, load_for_eval
+    from engine.policy.train import DeviceError
+
+    load_config(args.config, list(args.set))  # ConfigError -> exit 2
+    try:
+        load_for_eval(args.model, args.device)
+    except (EvalError, DeviceError) as e:
+        raise UsageError(f"--model {e}") from None
+    if args.out:
+        check_output_folder(Path(args.out), "--out")
+    try:
+        os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "90")
+        from flows.evaluate import EvaluateParams, evaluate, listening  # Prefect loads here
+    except ImportError as e:
+        print(f"egoengine evaluate: error: the evaluate flow is not available: {e}",
+              file=sys.stderr)
+        return EXIT_FAILED
+    params = EvaluateParams(model=args.model, task=args.task, trials=args.trials,
+                            seed_start=args.seed_start, out=args.out,
+                            n_action_steps=args.n_action_steps, max_steps=args.max_steps,
+                            config=args.config, overrides=list(args.set), device=args.device)
+
+    def line(done: int, total: int, message: str) -> None:
+        print(f"[evaluate] {message}", file=sys.stderr, flush=True)
+
+    with listening(line):
+        state = evaluate(params, return_state=True)
+    record = state.result(raise_on_failure=False)
+    if not isinstance(record, dict):
+        print(f"egoengine evaluate: error: the flow failed: {state.message or record}",
+              file=sys.stderr)
+        return EXIT_FAILED
+    if args.json:
+        print(json.dumps(record, indent=2))
+    else:
+        s = record["sr"][args.task]
+        lo, hi = s["ci95"]
+        print_table(("task", "SR", "trials", "95% CI", "seeds", "out"),
+                    [(args.task, f"{s['sr']:.2f}", f"{s['successes']}/{s['trials']}",
+                      f"[{lo:.2f}, {hi:.2f}]",
+                      f"{record['seeds'][0]}..{record['seeds'][-1]}",
+                      str(Path(record["json"]).parent))])
     return EXIT_OK

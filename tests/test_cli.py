@@ -248,7 +248,8 @@ def test_convert_comes_from_flows() -> None:
     from engine.cli import KNOWN_PLUGINS, _plugins
 
     assert KNOWN_PLUGINS == (("convert", "flows.cli:register"),
-                             ("train", "flows.cli:register_train"))
+                             ("train", "flows.cli:register_train"),
+                             ("evaluate", "flows.cli:register_evaluate"))
     [(name, value, register, why)] = [p for p in _plugins() if p[0] == "convert"]
     assert (name, value, register, why) == ("convert", "flows.cli:register",
                                             flows.cli.register, "")

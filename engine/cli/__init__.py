@@ -4,9 +4,9 @@ One module per command group, each with ``register(sub)`` adding its subcommands
 ``episode`` (synth, validate), ``stages`` (twin, retarget, solve, render), ``report``,
 ``config`` (config show), ``store`` (store info, store gc). Command groups that live outside
 the engine plug in the same way through the entry-point group ``egoengine.commands``: the
-package registers ``convert = "flows.cli:register"`` and ``train =
-"flows.cli:register_train"`` (the Prefect flows), so ``engine`` never imports ``flows`` or
-Prefect.
+package registers ``convert = "flows.cli:register"``, ``train =
+"flows.cli:register_train"`` and ``evaluate = "flows.cli:register_evaluate"`` (the Prefect
+flows), so ``engine`` never imports ``flows`` or Prefect.
 
 Exit codes: 0 success, 1 the work itself failed (invalid episode, synthesis error, an episode
 that did not convert), 2 bad usage (arguments, config). Every user error is one line on stderr.
@@ -41,11 +41,13 @@ ENTRY_POINT_GROUP = "egoengine.commands"
 
 #: The plug-ins this repository ships, as its pyproject.toml registers them. Used only for a
 #: name the installed metadata lacks: an editable install made before the entry point was
-#: added (its metadata is only rewritten by a reinstall) still gets ``convert`` / ``train``.
+#: added (its metadata is only rewritten by a reinstall) still gets ``convert`` / ``train`` /
+#: ``evaluate``.
 #: A fixed allowlist, imported through importlib only when importable, so ``engine`` keeps
 #: no static import of ``flows``; nothing here ever comes from user input.
 KNOWN_PLUGINS: tuple[tuple[str, str], ...] = (("convert", "flows.cli:register"),
-                                              ("train", "flows.cli:register_train"))
+                                              ("train", "flows.cli:register_train"),
+                                              ("evaluate", "flows.cli:register_evaluate"))
 
 #: What a command group's ``register(sub)`` gets: ``ArgumentParser.add_subparsers()``'s
 #: action (its class, ``argparse._SubParsersAction``, is private).
