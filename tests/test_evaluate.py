@@ -84,6 +84,24 @@ def test_the_world_starts_where_the_store_episode_does(converted: Path) -> None:
         assert angle < 0.25, angle
 
 
+def test_replaying_the_stored_actions_tracks_the_stored_proprio(converted: Path) -> None:
+    """The "expert" use: the store episode's actions (the solved controls, sim frame)
+    replayed in its own world from its first state; the wrist follows the store's proprio
+    (the solver's rollout of the same controls in the twin's scene): same frame, same
+    servo."""
+    ep = DatasetStore(converted, read_only=True).open_episode("mustard_seed0")
+    proprio, action = np.asarray(ep.proprio[...], float), np.asarray(ep.action[...], float)
+    with RobotWorld("mustard", 0, TINY, seconds=5.7, start_q=proprio[0]) as w:
+        r = w.replay(action[:-1])
+    assert r.frames is not None and r.frames.shape == (ep.frames, 72, 96, 3)
+    np.testing.assert_allclose(r.proprio[0], proprio[0], atol=1e-6)
+    # wrist position gap per frame: sub-millimetre while both follow the same targets;
+    # where the solve terminated early the store holds its last state, the world moves on
+    gap = np.linalg.norm(r.proprio[:, :3] - proprio[:, :3], axis=1)
+    assert np.median(gap) < 0.002 and np.mean(gap < 0.01) > 0.8, (np.median(gap), gap.max())
+    assert isinstance(r.success["success"], bool)
+
+
 def test_train_from_a_converted_store_then_evaluate_one_trial(converted: Path,
                                                               tmp_path: Path,
                                                               capsys: pytest.CaptureFixture

@@ -18,7 +18,7 @@ Output folder::
                           per-trial {seed, success, steps, frames, seconds, timings_s,
                           details (the task's success dict), error},
                           sr {successes, trials, sr, ci95 (Wilson)}, code version, device
-    grid.mp4              the first ``grid_trials`` trials tiled (2x2 up to 4, 3x3 up to 9),
+    grid.mp4              the first ``grid_trials`` trials tiled (1x2, 2x2, 2x3 or 3x3),
                           each labelled with its seed and success / fail; shorter trials
                           hold their last frame
     contact_sheet.png     ``sheet_frames`` frames of each of those trials, one row each
