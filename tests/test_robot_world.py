@@ -101,3 +101,19 @@ def test_a_scripted_grasp_lifts_the_bottle_and_replay_renders_every_frame(
     again = mustard.replay(ctrl[:80], render=False)
     np.testing.assert_array_equal(again.record.object_poses["mustard"],
                                   r.record.object_poses["mustard"][:81])
+
+
+def test_another_embodiment_takes_the_humans_place() -> None:
+    """Any registered hand: the LEAP hand's columns, its start pose held, 4 fingers + palm
+    in the contact groups."""
+    from engine.robots import get_robot
+
+    leap = get_robot("leap")
+    with RobotWorld("drawer", 1, TINY, "leap") as w:
+        assert (w.proprio_names, w.action_names, w.robot_type) == \
+            (leap.proprio_names("right"), leap.action_names("right"), leap.robot_type)
+        r = w.replay(np.tile(w.start_q, (20, 1)))
+        assert r.frames is not None and r.frames.shape == (21, 72, 96, 3)
+        np.testing.assert_allclose(r.proprio[-1], w.start_q, atol=1e-3)
+        groups = set(w._geom_group[w._geom_group >= 0].tolist())
+        assert groups == {0, 1, 2, 3, 5}  # thumb, index, middle, ring, palm: no pinky
