@@ -12,6 +12,7 @@ import os
 import shutil
 import tempfile
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -54,3 +55,31 @@ def s3_bucket() -> Iterator[str]:
         "egoengine-test")
     yield "s3://egoengine-test"
     server.stop()
+
+
+@pytest.fixture(scope="session")
+def convert_flow_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A dataset store (= its work folder, artifacts under ``<store>/artifacts``) made by the
+    convert flow (``flows.convert.convert``, real Prefect, ephemeral server) from two tiny
+    synthetic mustard episodes (seeds 0 and 1, 96x72, 5.7 s, object poses given; Replay,
+    OpenCV inpainting, no previews). Made once per session for the tests that consume a
+    converted store (training, evaluation, the ablation's sources); treat it as read-only
+    (copy it before changing anything)."""
+    from engine.config import SynthConfig
+    from engine.synth.generate import synthesize
+    from flows.convert import ConvertParams, convert
+
+    tiny = SynthConfig(width=96, height=72, preview=False, write_stereo=False,
+                       write_object_poses=True)
+    root = tmp_path_factory.mktemp("convert_flow_store")
+    videos = []
+    for seed in (0, 1):
+        synthesize("mustard", seed, root / f"mustard_{seed}", tiny, seconds=5.7)
+        videos.append(str(root / f"mustard_{seed}"))
+    params = ConvertParams(videos=videos, store=str(root / "store"), retries=0,
+                           overrides=["solve.mode=replay", "solve.preview=false",
+                                      "retarget.overlay_video=false", "visual.preview=false",
+                                      "visual.measure=false", "visual.inpainter=opencv"])
+    rows = convert(params, return_state=True).result(raise_on_failure=False)
+    assert isinstance(rows, list) and [r["status"] for r in rows] == ["ok", "ok"], rows
+    return root / "store"

@@ -33,8 +33,6 @@ pytestmark = pytest.mark.filterwarnings("ignore:The opentelemetry._logs module:D
 #: the convert flow's test sizes (tests/test_flow_convert.py): object poses given
 TINY = SynthConfig(width=96, height=72, preview=False, write_stereo=False,
                    write_object_poses=True)
-FAST = ("solve.mode=replay", "solve.preview=false", "retarget.overlay_video=false",
-        "visual.preview=false", "visual.measure=false")
 TINY_POLICY = dict(image_size_px=[24, 32], visual_tokens=4, proprio_tokens=4,
                    context_tokens=2, hidden_dim=32, heads=2, mlp_ratio=2.0, encoder_layers=1,
                    decoder_layers=1, dropout=0.0, chunk_length=4, lr=3e-3, batch_size=4)
@@ -49,18 +47,9 @@ def one_thread() -> Iterator[None]:
 
 
 @pytest.fixture(scope="module")
-def converted(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A store made by the convert flow from one tiny synthetic mustard episode (seed 0)."""
-    from engine.synth.generate import synthesize
-    from flows.convert import ConvertParams, convert
-
-    root = tmp_path_factory.mktemp("convert")
-    synthesize("mustard", 0, root / "mustard", TINY, seconds=5.7)
-    params = ConvertParams(videos=[str(root / "mustard")], store=str(root / "store"),
-                           overrides=list(FAST), retries=0)
-    rows = convert(params, return_state=True).result(raise_on_failure=False)
-    assert isinstance(rows, list) and rows[0]["status"] == "ok", rows
-    return root / "store"
+def converted(convert_flow_store: Path) -> Path:
+    """The session's store made by the convert flow (tests/conftest.py: mustard seeds 0, 1)."""
+    return convert_flow_store
 
 
 def test_the_world_starts_where_the_store_episode_does(converted: Path) -> None:
