@@ -2,7 +2,8 @@
 temp folder): a re-run is Cached, keys follow content not paths, a bad folder fails alone,
 artifacts are committed manifest-last, and the ``egoengine convert`` command.
 
-Two tiny synthetic episodes are made once per module; each test works on copies.
+Two tiny synthetic episodes are made once per module, and converted once into a store
+(``converted``); each test works on copies.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import pytest
 
@@ -59,8 +60,25 @@ def sources(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 def copy(src: Path, dst: Path) -> Path:
-    shutil.copytree(src, dst)
+    shutil.copytree(src, dst)  # copy2: modification times are kept
     return dst
+
+
+class Converted(NamedTuple):
+    store: Path  # never changed: tests copy it
+    rows: dict[str, dict]  # {"a": mustard's row, "b": hammer's}
+    folders: dict[str, Path]
+
+
+@pytest.fixture(scope="module")
+def converted(sources: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Converted:
+    """Both sources (mustard as ``a``, hammer as ``b``) converted once on threads into one
+    store, the first run most tests start from; a test copies the store to change it."""
+    root = tmp_path_factory.mktemp("converted")
+    a, b = copy(sources["mustard"], root / "a"), copy(sources["hammer"], root / "b")
+    state, rows = run([a, b], root / "store")
+    assert state.is_completed(), rows
+    return Converted(root / "store", rows, {"a": a, "b": b})
 
 
 def run(videos: list[Path], store: Path, *overrides: str) -> tuple[Any, dict[str, dict]]:
@@ -73,11 +91,9 @@ def run(videos: list[Path], store: Path, *overrides: str) -> tuple[Any, dict[str
     return state, {Path(r["path"]).name: r for r in rows}
 
 
-def test_rerun_is_cached(sources: dict[str, Path], tmp_path: Path) -> None:
-    a, b = copy(sources["mustard"], tmp_path / "a"), copy(sources["hammer"], tmp_path / "b")
-    store = tmp_path / "store"
-    state, rows = run([a, b], store)
-    assert state.is_completed()
+def test_rerun_is_cached(converted: Converted, tmp_path: Path) -> None:
+    a, b = converted.folders["a"], converted.folders["b"]
+    store, rows = copy(converted.store, tmp_path / "store"), converted.rows
     assert [rows[n]["status"] for n in "ab"] == ["ok", "ok"]
     assert [rows[n]["stages"] for n in "ab"] == [all_("Completed")] * 2
     assert rows["a"]["solve"]["mode"] == "replay" and rows["a"]["solve"]["sim_steps"] > 100
@@ -110,21 +126,21 @@ def test_rerun_is_cached(sources: dict[str, Path], tmp_path: Path) -> None:
     assert solver["a"]["keys"]["solve"] != rows["a"]["keys"]["solve"]
 
 
-def test_same_bytes_at_another_path_are_cached(sources: dict[str, Path],
+def test_same_bytes_at_another_path_are_cached(sources: dict[str, Path], converted: Converted,
                                                tmp_path: Path) -> None:
-    store = tmp_path / "store"
-    _, first = run([copy(sources["mustard"], tmp_path / "here")], store)
+    store = copy(converted.store, tmp_path / "store")  # mustard converted from a/
     moved = copy(sources["mustard"], tmp_path / "elsewhere" / "there")
     shutil.rmtree(moved / "gt")  # ground truth never enters the key
     _, second = run([moved], store)
     assert second["there"]["stages"] == all_("Cached")
-    assert second["there"]["keys"] == first["here"]["keys"]
+    assert second["there"]["keys"] == converted.rows["a"]["keys"]
 
 
-def test_changed_video_bytes_rerun_ingest(sources: dict[str, Path], tmp_path: Path) -> None:
+def test_changed_video_bytes_rerun_ingest(sources: dict[str, Path], converted: Converted,
+                                          tmp_path: Path) -> None:
     folder = copy(sources["mustard"], tmp_path / "ep")
-    store = tmp_path / "store"
-    _, first = run([folder], store)
+    store = copy(converted.store, tmp_path / "store")  # mustard's unchanged bytes converted
+    first = {"ep": converted.rows["a"]}
     frames = read_video(folder / "rgb.mp4")
     frames[0, 0, 0] = 255 - frames[0, 0, 0]  # one pixel of one frame
     with VideoWriter(folder / "rgb.mp4", 30.0, frames.shape[2], frames.shape[1]) as w:
@@ -149,11 +165,10 @@ def test_a_broken_folder_fails_alone(sources: dict[str, Path], tmp_path: Path) -
     assert [rows[n]["status"] for n in ("good_a", "good_b")] == ["ok", "ok"]
 
 
-def test_artifact_is_committed_manifest_last(sources: dict[str, Path],
+def test_artifact_is_committed_manifest_last(sources: dict[str, Path], converted: Converted,
                                              tmp_path: Path) -> None:
-    store = tmp_path / "store"
-    _, rows = run([copy(sources["mustard"], tmp_path / "ep")], store)
-    key = rows["ep"]["keys"]["ingest"]
+    store = copy(converted.store, tmp_path / "store")  # mtimes kept
+    key = converted.rows["a"]["keys"]["ingest"]
     folder = ArtifactStore(store).path("ingest", key)
     manifest = json.loads((folder / MANIFEST).read_text())
     files = (IngestArtifact.EPISODE, IngestArtifact.SUMMARY)
@@ -166,7 +181,7 @@ def test_artifact_is_committed_manifest_last(sources: dict[str, Path],
 
     # artifacts deleted by hand: Prefect's record is stale, the stage runs again
     shutil.rmtree(store / "artifacts")
-    _, again = run([tmp_path / "ep"], store)
+    _, again = run([copy(sources["mustard"], tmp_path / "ep")], store)
     assert again["ep"]["stages"] == all_("Completed")
     assert ArtifactStore(store).lookup("ingest", key) is not None
 
@@ -449,7 +464,9 @@ def test_kill9_mid_conversion_then_resume(sources: dict[str, Path], tmp_path: Pa
 
     ep = copy(sources["mustard"], tmp_path / "ep")
     store = tmp_path / "store"
-    slow = ["solve.mode=mpc", "solve.mpc.samples=32", "solve.mpc.iterations=4",
+    # MPC: solve takes a few seconds a chunk here, so the kill lands mid-solve (the
+    # poll below runs every 20 ms); the resumed run solves the chunks still to do
+    slow = ["solve.mode=mpc", "solve.mpc.samples=8", "solve.mpc.iterations=2",
             "solve.mpc.early_stop_improvement=0.0", "solve.preview=false",
             "retarget.overlay_video=false"]
     cmd = [sys.executable, "-m", "engine.cli", "convert", str(ep), "--store", str(store),
