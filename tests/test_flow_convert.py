@@ -464,8 +464,8 @@ def test_kill9_mid_conversion_then_resume(sources: dict[str, Path], tmp_path: Pa
 
     ep = copy(sources["mustard"], tmp_path / "ep")
     store = tmp_path / "store"
-    # MPC: solve takes a few seconds a chunk here, so the kill lands mid-solve (the
-    # poll below runs every 20 ms); the resumed run solves the chunks still to do
+    # MPC over 9 chunks, so that solve is still running when the kill lands (the poll
+    # below runs every 20 ms); small, since the resumed run solves the chunks left to do
     slow = ["solve.mode=mpc", "solve.mpc.samples=8", "solve.mpc.iterations=2",
             "solve.mpc.early_stop_improvement=0.0", "solve.preview=false",
             "retarget.overlay_video=false"]
