@@ -184,22 +184,19 @@ def test_retarget_for_another_robot_is_refused(leap_case) -> None:
 
 
 @pytest.mark.slow
-def test_leap_through_the_convert_flow(tmp_path: Path) -> None:
+def test_leap_through_the_convert_flow(leap_case, tmp_path: Path) -> None:
     """ingest → twin → retarget → solve → render → commit with robot.name=leap; the store
-    records the robot and the names of every proprio / action dimension."""
+    records the robot and the names of every proprio / action dimension. (Solve in Replay:
+    the LEAP's MPC, RL and adaptive solves are test_leap_every_solver_mode's.)"""
     from engine.store.store import DatasetStore
-    from engine.synth.generate import synthesize
     from flows.convert import ConvertParams, convert
 
-    ep = tmp_path / "mustard_leap"
-    synthesize("mustard", 1, ep, SynthConfig(width=96, height=72, preview=False,
-                                             write_stereo=False, write_object_poses=True),
-               seconds=5.7)
+    root, _ = leap_case
+    ep = root / "mustard"  # the flow only reads the episode folder
     store = tmp_path / "store"
     params = ConvertParams(videos=[str(ep)], store=str(store), retries=0, overrides=[
-        "robot.name=leap", "solve.mode=mpc", "solve.mpc.samples=8", "solve.mpc.iterations=2",
-        "solve.preview=false", "retarget.overlay_video=false", "visual.preview=false",
-        "visual.measure=false"])
+        "robot.name=leap", "solve.mode=replay", "solve.preview=false",
+        "retarget.overlay_video=false", "visual.preview=false", "visual.measure=false"])
     rows = convert(params, return_state=True).result(raise_on_failure=False)
     assert [r["status"] for r in rows] == ["ok"], rows
     info = DatasetStore(store).info()["episodes"][0]
