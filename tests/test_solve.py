@@ -340,20 +340,31 @@ def test_killed_solve_resumes_at_its_last_chunk(tmp_path) -> None:
                            text=True)
         return SolveArtifact.read(json.loads(r.stdout)["dir"])
 
-    a = solved(ref_work)
+    # the uninterrupted run goes on beside the one that is killed (one thread each)
+    with open(tmp_path / "uninterrupted.err", "w") as err:
+        ref = subprocess.Popen(cmd(ref_work), cwd=repo, stdout=subprocess.PIPE, stderr=err,
+                               text=True)
     proc = subprocess.Popen(cmd(work), cwd=repo, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     solve_dir = work / "artifacts" / "solve"
     deadline = time.monotonic() + 300
     try:
-        while not list(solve_dir.glob(f".work-*/{FILE}")):
-            assert proc.poll() is None, "the solve ended before its first checkpoint"
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
+        try:
+            while not list(solve_dir.glob(f".work-*/{FILE}")):
+                assert proc.poll() is None, "the solve ended before its first checkpoint"
+                assert time.monotonic() < deadline
+                time.sleep(0.02)
+        finally:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        assert not [d for d in solve_dir.iterdir() if not d.name.startswith(".")]
+        out, _ = ref.communicate(timeout=600)
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
-    assert not [d for d in solve_dir.iterdir() if not d.name.startswith(".")]
+        if ref.poll() is None:  # something above failed: do not leave it running
+            ref.kill()
+            ref.wait()
+    assert ref.returncode == 0, (tmp_path / "uninterrupted.err").read_text()[-2000:]
+    a = SolveArtifact.read(json.loads(out)["dir"])
     b = solved(work)
     sa, sb = a.summary, b.summary
     assert sa["resumed_at"] is None and sb["resumed_at"] and sb["resumed_at"] >= 20
@@ -678,10 +689,14 @@ def test_solve_modules_import_without_a_cycle() -> None:
     for m in ("checkpoint", "replay", "mpc", "rl"):
         assert graph[f"engine.solve.{m}"] == {"engine.solve.types"}, m
     env = {**os.environ, "PYTHONPATH": str(root)}
-    for m in sorted(graph):
-        r = subprocess.run([sys.executable, "-c", f"import {m}"], cwd=root, env=env,
-                           capture_output=True, text=True, timeout=300)
-        assert r.returncode == 0, f"import {m}: {r.stderr[-2000:]}"
+    # one interpreter per module, all started at once (each is mostly the import of JAX
+    # and MuJoCo: on 2 cores, together they take about half as long as one after another)
+    procs = {m: subprocess.Popen([sys.executable, "-c", f"import {m}"], cwd=root, env=env,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+             for m in sorted(graph)}
+    for m, proc in procs.items():
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, f"import {m}: {err[-2000:]}"
 
 
 def test_loop_state_round_trips_through_arrays(tmp_path) -> None:
