@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 import urllib.request
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -91,15 +92,22 @@ class PrefectStack:
         return self
 
     def __exit__(self, *exc) -> None:
-        for p in reversed(self.procs):
-            try:
-                os.killpg(p.pid, signal.SIGTERM)
-                p.wait(timeout=20)
-            except (ProcessLookupError, subprocess.TimeoutExpired):
+        # the workers first, all at once (each takes a while to shut down), then the server
+        for group in (self.procs[1:], self.procs[:1]):
+            for p in group:
                 try:
-                    os.killpg(p.pid, signal.SIGKILL)
+                    os.killpg(p.pid, signal.SIGTERM)
                 except ProcessLookupError:
                     pass
+            deadline = time.monotonic() + 20
+            for p in group:
+                try:
+                    p.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    try:
+                        os.killpg(p.pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
 
 
 def _episode(tmp: Path, task: str, seed: int) -> Path:
@@ -115,64 +123,84 @@ FAST = ["solve.mode=replay", "solve.preview=false", "retarget.overlay_video=fals
         "visual.preview=false", "visual.measure=false"]
 
 
-def test_deployment_on_a_process_pool(tmp_path: Path) -> None:
-    ep = _episode(tmp_path, "flower", 0)
-    with PrefectStack(tmp_path) as stack:
-        stack.worker("worker")
-        store = tmp_path / "store"
-        params = {"videos": [str(ep)], "store": str(store), "overrides": FAST, "retries": 0}
-        r = stack.prefect("deployment", "run", "convert/convert", "--param",
-                          f"params={json.dumps(params)}", "--watch", "--watch-timeout", "400",
-                          timeout=450)
-        log = (tmp_path / "worker.log").read_text()
-        assert r.returncode == 0, r.stdout + r.stderr + log
-        assert "Completed" in r.stdout
-        assert "[1/1] flower_seed0: ok" in log
-        for stage in ("ingest", "twin", "retarget", "solve", "render", "commit"):
-            assert [p for p in (store / "artifacts" / stage).iterdir()
-                    if not p.name.startswith(".")], stage
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[PrefectStack]:
+    """One deployment for this module's tests (the server start-up, ``prefect deploy``
+    and the workers' start and stop are much of the module's time): two process workers
+    ``w1``, ``w2`` on the pool, one run at a time each."""
+    with PrefectStack(tmp_path_factory.mktemp("stack")) as s:
+        s.worker("w1", limit=1)
+        s.worker("w2", limit=1)
+        yield s
 
 
-def test_two_workers_convert_a_batch_into_one_store(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def episodes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """flower_0 and mustard_1, made once for the module (the runs only read them)."""
+    tmp = tmp_path_factory.mktemp("episodes")
+    return {"flower": _episode(tmp, "flower", 0), "mustard": _episode(tmp, "mustard", 1)}
+
+
+def _worker_logs(stack: PrefectStack) -> dict[str, str]:
+    return {w: (stack.tmp / f"{w}.log").read_text() for w in ("w1", "w2")}
+
+
+def test_deployment_on_a_process_pool(stack: PrefectStack, episodes: dict[str, Path],
+                                      tmp_path: Path) -> None:
+    ep = episodes["flower"]
+    store = tmp_path / "store"
+    params = {"videos": [str(ep)], "store": str(store), "overrides": FAST, "retries": 0}
+    r = stack.prefect("deployment", "run", "convert/convert", "--param",
+                      f"params={json.dumps(params)}", "--watch", "--watch-timeout", "400",
+                      timeout=450)
+    log = "".join(_worker_logs(stack).values())
+    assert r.returncode == 0, r.stdout + r.stderr + log
+    assert "Completed" in r.stdout
+    assert "[1/1] flower_seed0: ok" in log
+    for stage in ("ingest", "twin", "retarget", "solve", "render", "commit"):
+        assert [p for p in (store / "artifacts" / stage).iterdir()
+                if not p.name.startswith(".")], stage
+
+
+def test_two_workers_convert_a_batch_into_one_store(stack: PrefectStack,
+                                                    episodes: dict[str, Path],
+                                                    tmp_path: Path) -> None:
     """Two process workers on one pool (one run at a time each) take two convert runs at
     once and write one store: both land, each worker ran one of them."""
-    eps = [_episode(tmp_path, "flower", 0), _episode(tmp_path, "mustard", 1)]
+    eps = [episodes["flower"], episodes["mustard"]]
     store = tmp_path / "store"
-    with PrefectStack(tmp_path) as stack:
-        stack.worker("w1", limit=1)
-        stack.worker("w2", limit=1)
-        # both workers must be polling before the runs exist, or on a loaded machine the
-        # first one up can finish one run and take the second before the other starts
-        deadline = time.monotonic() + 180
-        while True:
-            req = urllib.request.Request(
-                f"{stack.api}/work_pools/egoengine-process/workers/filter", data=b"{}",
-                headers={"Content-Type": "application/json"})
-            with urllib.request.urlopen(req, timeout=20) as resp:
-                online = {w["name"] for w in json.loads(resp.read())}
-            if {"w1", "w2"} <= online:
-                break
-            assert time.monotonic() < deadline, f"workers not online: {online}"
-            time.sleep(1)
-        ids = []
-        for ep in eps:
-            params = {"videos": [str(ep)], "store": str(store), "overrides": FAST,
-                      "retries": 0}
-            r = stack.prefect("deployment", "run", "convert/convert", "--param",
-                              f"params={json.dumps(params)}")
-            assert r.returncode == 0, r.stdout + r.stderr
-            ids.append(r.stdout.split("UUID:")[1].split()[0])
-        deadline = time.monotonic() + 600
-        states: dict[str, str] = {}
-        while time.monotonic() < deadline:
-            for i in ids:
-                with urllib.request.urlopen(f"{stack.api}/flow_runs/{i}", timeout=20) as resp:
-                    states[i] = json.loads(resp.read())["state_type"]
-            if all(v in ("COMPLETED", "FAILED", "CRASHED") for v in states.values()):
-                break
-            time.sleep(2)
-        logs = {w: (tmp_path / f"{w}.log").read_text() for w in ("w1", "w2")}
-        assert set(states.values()) == {"COMPLETED"}, (states, logs)
+    # both workers must be polling before the runs exist, or on a loaded machine the
+    # first one up can finish one run and take the second before the other starts
+    deadline = time.monotonic() + 180
+    while True:
+        req = urllib.request.Request(
+            f"{stack.api}/work_pools/egoengine-process/workers/filter", data=b"{}",
+            headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(req, timeout=20) as resp:
+            online = {w["name"] for w in json.loads(resp.read())}
+        if {"w1", "w2"} <= online:
+            break
+        assert time.monotonic() < deadline, f"workers not online: {online}"
+        time.sleep(1)
+    ids = []
+    for ep in eps:
+        params = {"videos": [str(ep)], "store": str(store), "overrides": FAST,
+                  "retries": 0}
+        r = stack.prefect("deployment", "run", "convert/convert", "--param",
+                          f"params={json.dumps(params)}")
+        assert r.returncode == 0, r.stdout + r.stderr
+        ids.append(r.stdout.split("UUID:")[1].split()[0])
+    deadline = time.monotonic() + 600
+    states: dict[str, str] = {}
+    while time.monotonic() < deadline:
+        for i in ids:
+            with urllib.request.urlopen(f"{stack.api}/flow_runs/{i}", timeout=20) as resp:
+                states[i] = json.loads(resp.read())["state_type"]
+        if all(v in ("COMPLETED", "FAILED", "CRASHED") for v in states.values()):
+            break
+        time.sleep(2)
+    logs = _worker_logs(stack)
+    assert set(states.values()) == {"COMPLETED"}, (states, logs)
     # each worker ran exactly one of the two runs. Both may try to claim the same run; the
     # server lets one win, and the loser logs "Aborted submission of flow run '<id>'"
     ran = {w: [i for i in ids if f"submitting flow run '{i}'" in log
