@@ -1,7 +1,8 @@
 """The twin stage's artifact (docs/twin.md, docs/formats.md).
 
 ``twin.npz``: ``object_poses/<name>`` [N,4,4] ``T_world_obj``, ``object_visible/<name>`` [N]
-bool, ``hand_masks`` (bit-packed [N,H,ceil(W/8)]) with ``hand_masks_shape`` [3],
+bool, ``object_confidence/<name>`` [N] float32 in [0, 1] (twin version 3+; 1 for given
+poses), ``hand_masks`` (bit-packed [N,H,ceil(W/8)]) with ``hand_masks_shape`` [3],
 ``T_sim_world`` [4,4], ``table_height_m`` [] (world frame, metres). ``twin.json``: summary.
 ``twin_depth.npz`` (only when the twin estimated its depth, ``depth_source`` not
 ``given``): ``depth_mm`` uint16 [N,H,W] z-depth of the left camera in millimetres, 0 =
@@ -10,7 +11,7 @@ invalid — the depth the twin ran on, which human removal reads instead of the 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -20,7 +21,7 @@ from .files import load_json, load_npz, need, pack_masks, unpack_masks, write_js
 
 __all__ = ["TwinArtifact"]
 
-_POSES, _VISIBLE = "object_poses/", "object_visible/"
+_POSES, _VISIBLE, _CONF = "object_poses/", "object_visible/", "object_confidence/"
 
 
 @dataclass
@@ -38,6 +39,9 @@ class TwinArtifact:
     table_height_m: float
     summary: dict[str, Any]
     depth_mm: np.ndarray | None = None  # [N,H,W] uint16 mm, estimated depth; or None
+    # name -> [N] float32 per-frame pose confidence in [0, 1]; empty for artifacts written
+    # before twin version 3 (read as: every frame confident)
+    object_confidence: dict[str, np.ndarray] = field(default_factory=dict)
 
     def depth_m(self) -> np.ndarray | None:
         """The estimated depth as float32 [N,H,W] metres (0 = invalid), or None."""
@@ -51,6 +55,8 @@ class TwinArtifact:
         out.mkdir(parents=True, exist_ok=True)
         arrays = {f"{_POSES}{n}": p for n, p in self.object_poses.items()}
         arrays.update({f"{_VISIBLE}{n}": v for n, v in self.object_visible.items()})
+        arrays.update({f"{_CONF}{n}": np.asarray(c, np.float32)
+                       for n, c in self.object_confidence.items()})
         arrays.update(pack_masks(self.hand_masks, "hand_masks"))
         arrays["T_sim_world"] = np.asarray(self.T_sim_world, np.float64)
         arrays["table_height_m"] = np.array(float(self.table_height_m))
@@ -84,6 +90,7 @@ class TwinArtifact:
             object_poses={k[len(_POSES):]: v for k, v in z.items() if k.startswith(_POSES)},
             object_visible={k[len(_VISIBLE):]: v for k, v in z.items()
                             if k.startswith(_VISIBLE)},
+            object_confidence={k[len(_CONF):]: v for k, v in z.items() if k.startswith(_CONF)},
             hand_masks=unpack_masks(z, "hand_masks") if hand_masks else None,
             T_sim_world=z["T_sim_world"], table_height_m=float(z["table_height_m"]),
             summary=summary, depth_mm=depth_mm)

@@ -50,7 +50,9 @@ def _solve(ctx: StageContext) -> dict[str, Any]:
 
 
 # v2: twin_depth.npz (the estimated depth, when not given); fits on stereo matches only
-TWIN = Stage(name="twin", version="2", run=_twin, config_section="twin",
+# v3: object_confidence/<name> per frame; tracking with a motion prior, re-acquisition,
+#     flip hypotheses and confidence-weighted smoothing
+TWIN = Stage(name="twin", version="3", run=_twin, config_section="twin",
              inputs=("episode", "ingest"))
 RETARGET = Stage(name="retarget", version="2", run=_retarget, config_section=("robot", "retarget"),
                  inputs=("episode", "ingest", "twin"))

@@ -65,6 +65,17 @@ class ICPTracker:
     init_gate_m: float = 0.06
     free_space_m: float = 0.015
     table_z_m: float | None = None
+    # frames without a confident fit before a global re-acquisition is tried
+    reacquire_after: int = 3
+    # constant-velocity prior: velocity kept per frame while the object is not seen
+    motion_damping: float = 0.7
+    # initialisation: hypotheses kept after the coarse ICP pass and refined fully
+    init_keep: int = 6
+    # tracking: pixels this close to the hand mask are not object points
+    hand_margin_px: int = 3
+    # a fit moves the pose only at this confidence or above; below, the motion prior
+    # stands (smeared stereo depth beside the hand pulls ICP a little every frame)
+    accept_confidence: float = 0.5
     pose: np.ndarray | None = None
     lost: bool = True
 
@@ -76,7 +87,6 @@ class ICPTracker:
         self.normals = np.asarray(self.mesh.face_normals[fid], np.float64)
         self.tree = cKDTree(self.model)
         self.radius = float(np.linalg.norm(self.mesh.extents) / 2)
-        self.base_z = float(self.mesh.bounds[0, 2])
         self.centre_xy = self.mesh.bounds.mean(0)[:2]
         # where on the mesh the observed points' centre may lie: the box centre, and
         # (elongated meshes) a third of the way to either end of the longest axis — a
@@ -90,8 +100,26 @@ class ICPTracker:
                 a = centre.copy()
                 a[k] += sgn * ext[k] / 3
                 self.anchors.append(a)
+        # 180-degree flips about the mesh's principal axes (object frame): a partial or
+        # symmetric-looking segment fits a flipped object almost as well as the right one
+        # (about the model's centroid); a flip the mesh is invariant under (a hammer about
+        # its handle) is the same pose and is left out
+        mu = self.model.mean(0)
+        axes = np.linalg.eigh(np.cov((self.model - mu).T))[1].T
+        tol = 0.01 * 2 * self.radius
+        self.flips = [np.eye(4)]
+        for a in axes:
+            F = np.eye(4)
+            F[:3, :3] = Rotation.from_rotvec(np.pi * a).as_matrix()
+            F[:3, 3] = mu - F[:3, :3] @ mu
+            moved = self.model @ F[:3, :3].T + F[:3, 3]
+            if float(np.mean(self.tree.query(moved)[0])) > tol:
+                self.flips.append(F)
         self._rms_hist: list[float] = []
         self.colour_bins: np.ndarray | None = None
+        self._velocity: tuple[np.ndarray, np.ndarray] | None = None  # (dp m, rotvec rad)
+        self._unseen = 0  # frames since the last confident fit
+        self._through = 0.0  # set by visibility()
 
     # -------------------------------------------------------------------- ICP
     def score(self, T: np.ndarray, pts_w: np.ndarray, tau_m: float = 0.01) -> float:
@@ -163,22 +191,27 @@ class ICPTracker:
     def initialise(self, pts_w: np.ndarray, T_hint: np.ndarray | None = None,
                    on_table: bool = False, view: tuple | None = None,
                    score_pts: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
-        """Best ICP fit over hypotheses: ``yaw_hypotheses`` upright yaws with the mesh's
-        bounding-box centre at the points' median (``on_table``: and also with its base on
-        the table plane), the hint's rotation at that centre, and the hint itself; the
-        lowest truncated score (:meth:`score`) wins — with ``view`` plus the render-and-
-        compare score (:meth:`render_residual`), which rejects fits that explain a partial
-        segment (a hammer's head alone) with the object lying the wrong way round.
-        Returns (T, its point score, its total score)."""
+        """Best ICP fit over hypotheses: ``yaw_hypotheses`` upright yaws, each also turned
+        by 180° about each principal axis of the mesh (:attr:`flips`), with each anchor
+        (:attr:`anchors`) at the points' median (``on_table``: and also with its base on the
+        table plane), plus the hint's rotation and its flips at that centre and the hint
+        itself. Every start gets a short ICP on at most 300 of the points; the
+        ``init_keep`` best (truncated score, :meth:`score`, on ``score_pts`` or the points,
+        plus with ``view`` the render-and-compare score, :meth:`render_residual`, which
+        rejects fits that explain a partial segment with the object the wrong way round)
+        are refined on all points and the lowest total wins. Returns (T, its point score,
+        its total score)."""
         c = np.median(pts_w, 0)
         cands = []
         for yaw in np.linspace(0, 2 * np.pi, self.yaw_hypotheses, endpoint=False):
-            cands.append(Rotation.from_euler("z", yaw).as_matrix())
+            Rz = np.eye(4)
+            Rz[:3, :3] = Rotation.from_euler("z", yaw).as_matrix()
+            cands += [Rz @ F for F in self.flips]
         if T_hint is not None:
-            cands.append(T_hint[:3, :3])
-        best = (None, np.inf, 0)
+            cands += [np.asarray(T_hint, np.float64) @ F for F in self.flips]
         starts = []
-        for R in cands:
+        for G in cands:
+            R = G[:3, :3]
             for anchor in self.anchors:
                 T = np.eye(4)
                 T[:3, :3] = R
@@ -186,20 +219,33 @@ class ICPTracker:
                 starts.append(T)
                 if on_table and self.table_z_m is not None:  # also: resting on the table
                     T = T.copy()
-                    T[2, 3] = self.table_z_m - self.base_z
+                    T[2, 3] = self.table_z_m - float((self.model @ R[2]).min())
                     starts.append(T)
-        if T_hint is not None:
-            starts.append(np.asarray(T_hint, np.float64))
-        best_total = np.inf
+        if T_hint is not None:  # the hint and its flips in place
+            starts += [np.asarray(T_hint, np.float64) @ F for F in self.flips]
+        sub = pts_w if len(pts_w) <= 300 else pts_w[np.linspace(0, len(pts_w) - 1, 300)
+                                                    .astype(int)]
+        ref = pts_w if score_pts is None else score_pts
+        need = min(self.min_points, len(sub))
+
+        def total(T: np.ndarray) -> float:
+            t = self.score(T, ref)
+            return t + self.render_residual(T, view) if view is not None else t
+
+        coarse = []
         for T in starts:
-            T, rms, n = self.icp(T, pts_w, self.iterations * 2, self.init_gate_m)
-            if n < self.min_points or not np.isfinite(rms):
+            T, rms, n = self.icp(T, sub, 8, self.init_gate_m)
+            if n >= need and np.isfinite(rms) and not self._below_table(T):
+                coarse.append((total(T), len(coarse), T))
+        coarse.sort(key=lambda x: x[:2])
+        best, best_total = (None, np.inf, 0), np.inf
+        for _, _, T in coarse[:self.init_keep]:
+            T, rms, n = self.icp(T, pts_w, self.iterations * 2, self.init_gate_m / 2)
+            if n < self.min_points or not np.isfinite(rms) or self._below_table(T):
                 continue
-            total = rms if score_pts is None else self.score(T, score_pts)
-            if view is not None:
-                total += self.render_residual(T, view)
-            if total < best_total:
-                best, best_total = (T, rms, n), total
+            t = total(T)
+            if t < best_total:
+                best, best_total = (T, rms, n), t
         if best[0] is None:
             return np.eye(4), np.inf, np.inf
         return best[0], best[1], best_total
@@ -219,6 +265,7 @@ class ICPTracker:
         the object's pixels are first segmented by a colour flood fill from the prompt
         pixel (a model-free stand-in for a SAM2 prompt), which removes clutter such as
         the holder an object rests in."""
+        self._velocity, self._unseen = None, 0
         if pose is not None:
             self.pose, self.lost = np.asarray(pose, np.float64), False
             return
@@ -314,12 +361,16 @@ class ICPTracker:
 
     def _learn_colours(self, rgb, depth, camera, T_world_cam, hand_mask) -> None:
         """Colour model: the 16³-bin RGB histogram of pixels within 5 mm of the fitted
-        mesh (dilated by one bin), used to drop clutter that touches the object."""
+        mesh and 1 cm above the table (dilated by one bin), used to drop clutter that
+        touches the object and to find it again (:meth:`_reacquire`)."""
         free = ~hand_mask if hand_mask is not None else np.ones(depth.shape, bool)
         pts, vu = backproject(depth, camera, T_world_cam, free)
         Ti = np.linalg.inv(self.pose)
         d, _ = self.tree.query(pts @ Ti[:3, :3].T + Ti[:3, 3], distance_upper_bound=0.005)
-        px = rgb[vu[np.isfinite(d), 0], vu[np.isfinite(d), 1]]
+        ok = np.isfinite(d)
+        if self.table_z_m is not None:  # not the table where the object stands on it
+            ok &= pts[:, 2] > self.table_z_m + 0.01
+        px = rgb[vu[ok, 0], vu[ok, 1]]
         if len(px) < self.min_points:
             return
         h = np.zeros((16, 16, 16), bool)
@@ -328,40 +379,205 @@ class ICPTracker:
         h = ndi_dilate(h)
         self.colour_bins = h.ravel()
 
-    def step(self, depth, camera, T_world_cam, hand_mask, rgb: np.ndarray | None = None
-             ) -> dict:
-        """Track one frame; returns {visible, points, rms_m, reinit}."""
-        if self.pose is None:
-            return dict(visible=False, points=0, rms_m=float("nan"), reinit=False)
-        free = ~hand_mask if hand_mask is not None else np.ones(depth.shape, bool)
+    def visibility(self, T: np.ndarray, view: tuple, tau_m: float = 0.01
+                   ) -> tuple[float, float]:
+        """(seen, consistent) of T_world_obj in ``view`` = (depth, camera, T_world_cam,
+        hand mask | None): over the mesh's camera-facing, in-image surface samples,
+        ``seen`` = the fraction whose observed depth is within ``tau_m`` of the sample (a
+        sample under the hand mask or behind a nearer surface is not seen: occlusion lowers
+        it); ``consistent`` = the same fraction among the samples not hidden by the hand or
+        a nearer surface (a wrong pose that the camera sees through lowers it). Sets
+        ``_through``: the fraction of those the camera sees *through* (the object is not
+        there any more)."""
+        depth, camera, T_world_cam, hand = view
+        T_cam_obj = np.linalg.inv(T_world_cam) @ T
+        p = self.model @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
+        n = self.normals @ T_cam_obj[:3, :3].T
+        front = (np.sum(n * p, 1) < 0) & (p[:, 2] > 0.05)
+        self._through = 0.0
+        if not front.any():
+            return 0.0, 0.0
+        uv = camera.project(p[front])
+        H, W = depth.shape
+        u, v = np.round(uv[:, 0]), np.round(uv[:, 1])
+        inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        if not inside.any():
+            return 0.0, 0.0
+        u, v, z = u[inside].astype(int), v[inside].astype(int), p[front][inside, 2]
+        dz = depth[v, u]
+        r = dz - z
+        seen = (dz > 0) & (np.abs(r) <= tau_m)
+        hidden = (dz > 0) & (r < -tau_m)  # something nearer (or the pose is wrong)
+        if hand is not None:
+            hidden |= hand[v, u]
+            seen &= ~hand[v, u]
+        free = (dz > 0) & ~hidden
+        cons = float(seen.sum() / free.sum()) if free.any() else 0.0
+        self._through = float(((dz > 0) & (r > tau_m) & ~hidden).sum() / max(1, free.sum()))
+        return float(seen.mean()), cons
+
+    def confidence(self, T: np.ndarray, rms_m: float, view: tuple) -> float:
+        """Per-frame confidence in [0, 1] of a fit: support (seen surface fraction,
+        :meth:`visibility`, full at >= 0.4 of the camera-facing samples) × agreement
+        (consistent fraction) × residual term (1 up to a truncated RMS of
+        ``max_residual_m``, 0 at 1.5 × that); 0 for a pose that sinks into the table."""
+        if not np.isfinite(rms_m) or self._below_table(T):
+            return 0.0
+        seen, cons = self.visibility(T, view)
+        support = min(1.0, seen / 0.4)
+        hi = self.max_residual_m
+        res = float(np.clip((1.5 * hi - rms_m) / (0.5 * hi), 0.0, 1.0))
+        return float(support * cons * res)
+
+    def _below_table(self, T: np.ndarray, tol_m: float = 0.01) -> bool:
+        """The mesh at T reaches more than ``tol_m`` below the table plane (a fit of the
+        table top, not of the object)."""
+        if self.table_z_m is None:
+            return False
+        return float((self.model @ T[2, :3]).min() + T[2, 3]) < self.table_z_m - tol_m
+
+    def _predicted(self) -> np.ndarray:
+        """The motion model's pose for this frame: the last pose advanced by the damped
+        constant velocity (world frame), or the last pose."""
+        T = self.pose.copy()
+        if self._velocity is None:
+            return T
+        k = self.motion_damping ** (self._unseen + 1)
+        dp, w = self._velocity
+        R = Rotation.from_rotvec(k * w).as_matrix()
+        T[:3, :3] = R @ T[:3, :3]
+        T[:3, 3] = T[:3, 3] + k * dp
+        return T
+
+    def _object_points(self, depth, camera, T_world_cam, hand_mask, rgb, T) -> np.ndarray:
+        """World points of the depth pixels within ``gate_m`` of the mesh at T, outside
+        the hand mask grown by ``hand_margin_px`` (estimated masks miss the hand's
+        rim), above the table and (with a colour model) of the object's colours."""
+        free = np.ones(depth.shape, bool) if hand_mask is None else ~cv2.dilate(
+            hand_mask.astype(np.uint8), np.ones((2 * self.hand_margin_px + 1,) * 2,
+                                                np.uint8)).astype(bool)
         pts, vu = backproject(depth, camera, T_world_cam, free)
-        Ti = np.linalg.inv(self.pose)
+        Ti = np.linalg.inv(T)
         d, _ = self.tree.query(pts @ Ti[:3, :3].T + Ti[:3, 3], distance_upper_bound=self.gate_m)
         near = np.isfinite(d)
         if rgb is not None and self.colour_bins is not None:
             near &= self.colour_bins[self._bins(rgb[vu[:, 0], vu[:, 1]])]
         if self.table_z_m is not None:
             near &= pts[:, 2] > self.table_z_m + 0.004
-        obj = pts[near]
-        if len(obj) < self.min_points:
-            return dict(visible=False, points=int(len(obj)), rms_m=float("nan"), reinit=False)
-        T, rms, n = self.icp(self.pose, obj)
-        reinit = False
-        # re-initialise on a poor fit: above the absolute bound, or well above this
-        # track's typical residual (a slide into a wrong local minimum)
-        typical = float(np.median(self._rms_hist)) if self._rms_hist else rms
-        bound = min(self.max_residual_m, max(0.002, 1.6 * typical))
-        if not (rms <= bound) or n < self.min_points:
-            T2, rms2, _ = self.initialise(obj, T_hint=self.pose)
-            reinit = True
-            if rms2 < rms:
-                T, rms = T2, rms2
+        return pts[near]
+
+    def _reacquire(self, depth, camera, T_world_cam, hand_mask, rgb, T_prior,
+                   search_m: float = 0.35) -> tuple[np.ndarray, float, float] | None:
+        """Global re-initialisation: the pixels of the object's colours (colour model)
+        above the table, outside the hand mask, within ``search_m`` of the prior's
+        position, split into image-connected segments; the full hypothesis set
+        (:meth:`initialise`, the prior as hint) on each of the three largest; the best
+        by total score. None without a colour model or a segment."""
+        if self.colour_bins is None or rgb is None:
+            return None
+        H, W = depth.shape
+        free = ~hand_mask if hand_mask is not None else np.ones(depth.shape, bool)
+        pts, vu = backproject(depth, camera, T_world_cam, free)
+        keep = self.colour_bins[self._bins(rgb[vu[:, 0], vu[:, 1]])]
+        keep &= np.linalg.norm(pts - T_prior[:3, 3], axis=1) < search_m + self.radius
+        if self.table_z_m is not None:  # clear of the table top's stereo noise
+            keep &= pts[:, 2] > self.table_z_m + 0.01
+        if keep.sum() < self.min_points:
+            return None
+        img = np.zeros((H, W), np.uint8)
+        img[vu[keep, 0], vu[keep, 1]] = 1
+        img = cv2.morphologyEx(img, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(img, connectivity=8)
+        order = np.argsort(-stats[1:, cv2.CC_STAT_AREA])[:3] + 1
+        view = (depth, camera, T_world_cam, hand_mask)
+        best = None
+        lab_px = lab[vu[:, 0], vu[:, 1]]
+        for k in order:
+            seg = pts[keep & (lab_px == k)]
+            if len(seg) < self.min_points:
+                continue
+            r = self.initialise(seg, T_hint=T_prior, on_table=True, view=view)
+            if np.isfinite(r[1]) and (best is None or r[2] < best[2]):
+                best = r
+        return best
+
+    def step(self, depth, camera, T_world_cam, hand_mask, rgb: np.ndarray | None = None,
+             fallback: np.ndarray | None = None) -> dict:
+        """Track one frame; returns {visible, points, rms_m, reinit, reacquired,
+        confidence}. The prior is the motion model's prediction (:meth:`_predicted`); with
+        too few object points (occluded, e.g. by the hand) the pose follows the prior and
+        the confidence is 0; after ``reacquire_after`` frames without a confident fit a
+        global re-acquisition (:meth:`_reacquire`) is tried (every ``reacquire_after``
+        frames) and kept when it fits better. ``fallback``: depth to use instead (the
+        fill) when ``depth`` (the matches) gives too few object points (``depth`` of the
+        result: "matches" | "filled")."""
+        out = dict(visible=False, points=0, rms_m=float("nan"), reinit=False,
+                   reacquired=False, confidence=0.0, depth="matches")
+        if self.pose is None:
+            return out
+        last = self.pose.copy()
+        prior = self._predicted()
+        obj = self._object_points(depth, camera, T_world_cam, hand_mask, rgb, prior)
+        if len(obj) < self.min_points and fallback is not None:
+            depth, out["depth"] = fallback, "filled"
+            obj = self._object_points(depth, camera, T_world_cam, hand_mask, rgb, prior)
+        view = (depth, camera, T_world_cam, hand_mask)
+        T, rms, n = prior, float("inf"), int(len(obj))
+        conf = 0.0
+        if len(obj) >= self.min_points:
+            T, rms, n = self.icp(prior, obj)
+            conf = self.confidence(T, rms, view)
+            # re-initialise on a poor fit: above the absolute bound, or well above this
+            # track's typical residual (a slide into a wrong local minimum); the
+            # hypotheses are judged with the render-and-compare score, the winner by
+            # its confidence
+            typical = float(np.median(self._rms_hist)) if self._rms_hist else rms
+            bound = min(self.max_residual_m, max(0.002, 1.6 * typical))
+            if not (rms <= bound) or n < self.min_points:
+                T2, rms2, _ = self.initialise(obj, T_hint=prior, view=view)
+                out["reinit"] = True
+                c2 = self.confidence(T2, rms2, view)
+                if c2 > conf:
+                    T, rms, conf = T2, rms2, c2
+        # global re-acquisition only where the object has left the prior: the camera
+        # sees through most of the prior's unhidden surface (an object merely hidden by
+        # the hand, or still there under a poor fit, is not searched for elsewhere)
+        self.visibility(prior, view)
+        gone = self._through >= 0.5
+        if gone and ((conf < self.accept_confidence
+                      and (self._unseen + 1) % self.reacquire_after == 0)
+                     or (out["reinit"] and conf < 0.5)):
+            r = self._reacquire(depth, camera, T_world_cam, hand_mask, rgb, prior)
+            if r is not None:
+                c2 = self.confidence(r[0], r[1], view)
+                if c2 > max(conf, self.accept_confidence):
+                    T, rms, conf = r[0], r[1], c2
+                    out["reacquired"] = True
+        visible = bool(np.isfinite(rms)) and conf > 0.0
         if np.isfinite(rms) and rms <= self.max_residual_m:
             self._rms_hist = (self._rms_hist + [rms])[-30:]
-        if np.isfinite(rms):
+        if visible and conf >= self.accept_confidence:
             self.pose = T
-        return dict(visible=bool(np.isfinite(rms)), points=int(n), rms_m=float(rms),
-                    reinit=reinit)
+            # the velocity from two consecutive confident, tracked (not re-initialised)
+            # frames, and only a plausible one (<= 5 cm, 0.5 rad per frame)
+            self._velocity = None
+            if self._unseen == 0 and conf >= 0.2 and not (out["reinit"] or
+                                                          out["reacquired"]):
+                dp = T[:3, 3] - last[:3, 3]
+                w = Rotation.from_matrix(T[:3, :3] @ last[:3, :3].T).as_rotvec()
+                if np.linalg.norm(dp) <= 0.05 and np.linalg.norm(w) <= 0.5:
+                    self._velocity = (dp, w)
+            self._unseen = 0
+        else:  # the prior stands; the frame's confidence is the prior's
+            self.pose = prior
+            self._unseen += 1
+            if visible:
+                conf = self.confidence(prior, self.score(prior, obj), view)
+                visible = conf > 0.0
+        self.lost = self._unseen > 0
+        out.update(visible=visible, points=int(n), rms_m=float(rms) if np.isfinite(rms)
+                   else float("nan"), confidence=float(conf))
+        return out
 
 
 def depth_jumps(depth: np.ndarray, jump_m: float) -> np.ndarray:

@@ -22,8 +22,9 @@ from .depth import depth_backend
 from .errors import TwinError
 from .hand_mask import hand_mask_backend
 from .object_track import FoundationPoseTracker, ICPTracker, check_mesh
+from .track_filter import smooth_track
 
-TWIN_VERSION = "2"
+TWIN_VERSION = "3"  # 3: object_confidence, motion prior, re-acquisition, flip hypotheses
 DEPTH_SCALE_M = 0.001  # TwinResult.depth_mm unit
 
 
@@ -55,6 +56,9 @@ class TwinResult:
     # it is not the episode's given depth (human removal reads it); else None
     depth_mm: np.ndarray | None = None
     match_fraction: float | None = None  # mean fraction of pixels that are matches
+    # name -> [N] float32 in [0, 1]: per-frame confidence of the pose (1 for given poses;
+    # tracked: ICPTracker.confidence, 0 where not seen)
+    object_confidence: dict[str, np.ndarray] = field(default_factory=dict)
 
     def summary(self) -> dict:
         """Small JSON-able summary (the artifact's summary file)."""
@@ -63,13 +67,17 @@ class TwinResult:
             frames=int(self.hand_masks.shape[0]),
             image_size=[int(self.hand_masks.shape[2]), int(self.hand_masks.shape[1])],
             objects={n: dict(pose_source=self.pose_source[n],
-                             visible_frames=int(self.object_visible[n].sum()))
+                             visible_frames=int(self.object_visible[n].sum()),
+                             mean_confidence=round(float(np.mean(
+                                 self.object_confidence[n])), 4)
+                             if n in self.object_confidence else None)
                      for n in self.object_poses},
             hand_mask_fraction=float(self.hand_masks.mean()),
             table_height_m=self.alignment.table_height_m,
             alignment_source=self.alignment.source,
             T_sim_world=self.alignment.T_sim_world.tolist(),
             reinitialisations=int(sum(r.get("reinit", False) for r in self.track_log)),
+            reacquisitions=int(sum(r.get("reacquired", False) for r in self.track_log)),
             depth_stored=self.depth_mm is not None,
             match_fraction=self.match_fraction,
             fill_frames=int(sum(r.get("depth") == "filled" for r in self.track_log)),
@@ -121,6 +129,7 @@ def build_twin(ep: Episode, cfg: TwinConfig | None = None,
     masks = np.zeros((N, H, W), bool)
     poses = np.full((N, 4, 4), np.nan)
     visible = np.zeros(N, bool)
+    conf_track = np.zeros(N, np.float32)
     log: list[dict] = []
     alignment = None
     for i, (depth, conf) in enumerate(depth_iter):
@@ -168,14 +177,15 @@ def build_twin(ep: Episode, cfg: TwinConfig | None = None,
             if tracker.pose is None:
                 log.append(dict(frame=i, visible=False, points=0, depth=used))
                 continue
-        r = tracker.step(fit, ep.camera, ep.camera_poses[i], masks[i], rgb)
-        if not r["visible"] and r["points"] < tracker.min_points and fit is not depth:
-            used = "filled"
-            r = tracker.step(depth, ep.camera, ep.camera_poses[i], masks[i], rgb)
-        r["frame"], r["depth"] = i, used
+        r = tracker.step(fit, ep.camera, ep.camera_poses[i], masks[i], rgb,
+                         fallback=depth if fit is not depth else None)
+        r["frame"] = i
+        if used == "depth":
+            r["depth"] = used
         log.append(r)
         poses[i] = tracker.pose
         visible[i] = r["visible"]
+        conf_track[i] = r["confidence"]
     if tracker is not None:
         if not visible.any():
             raise TwinError(f"task object {name!r} ({ep.mesh_path(name).name}) was never "
@@ -187,19 +197,23 @@ def build_twin(ep: Episode, cfg: TwinConfig | None = None,
         for i in range(1, N):
             if not np.isfinite(poses[i, 0, 0]):
                 poses[i] = poses[i - 1]
+        poses = smooth_track(poses, conf_track)
     out_poses = {n: np.asarray(p, np.float64)[:N] for n, p in given.items()}
     vis = {n: np.ones(N, bool) for n in given}
+    conf = {n: np.ones(N, np.float32) for n in given}
     srcs = {n: "given" for n in given}
     if tracker is not None:
         out_poses[name], vis[name], srcs[name] = poses, visible, "tracked"
+        conf[name] = conf_track
     return TwinResult(ep.id, src, out_poses, vis, srcs, masks, alignment, log,
                       time.perf_counter() - t0, depth_mm,
-                      float(np.mean(match_frac)) if match_frac else None)
+                      float(np.mean(match_frac)) if match_frac else None, conf)
 
 
 def to_artifact(result: TwinResult) -> TwinArtifact:
     """The stage artifact of a twin (what later stages read)."""
     return TwinArtifact(object_poses=result.object_poses, object_visible=result.object_visible,
+                        object_confidence=result.object_confidence,
                         hand_masks=result.hand_masks,
                         T_sim_world=result.alignment.T_sim_world,
                         table_height_m=result.alignment.table_height_m,
