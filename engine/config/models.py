@@ -239,6 +239,10 @@ class ObjectiveConfig(BaseModel):
     # rotation error modulo the object's symmetry, detected on its mesh with this tolerance
     # (fraction of the mesh diagonal; 0 = never symmetric)
     symmetry_tolerance_frac: NonNegFloat = 0.03
+    # reference frames whose twin confidence (tracked objects: fit support × agreement ×
+    # residual; given poses: 1) is below this are interpolated from the confident frames
+    # around them (docs/decisions.md); 0 = use every frame as tracked
+    reference_min_confidence: Annotated[StrictFloat, Field(ge=0, le=1)] = 0.3
 
     def thresholds(self) -> tuple[float, float]:
         """(position m, rotation rad) at which one error alone reaches C."""

@@ -1,6 +1,8 @@
 """The solver's problem from the stage artifacts: twin + retarget → scene + reference.
 
-Reads the twin artifact (object poses ``T_world_obj``, ``T_sim_world``, table height) and
+Reads the twin artifact (object poses ``T_world_obj`` — frames whose confidence is below
+``solve.objective.reference_min_confidence`` interpolated from the confident ones —,
+``T_sim_world``, table height) and
 the retarget artifact (each hand's ``q_ref``, world frame; ``engine.artifacts``) and moves
 everything into the simulator frame. One hand per episode for now (the first declared hand).
 """
@@ -16,6 +18,7 @@ from engine.artifacts import RetargetArtifact, TwinArtifact
 from engine.config import EngineConfig
 from engine.episode import read_episode
 from engine.robots import RobotError, get_robot
+from engine.twin.track_filter import interpolate_low_confidence
 
 from .scene import (Reference, SceneError, SimObject, SimScene, build_scene, classify_motion,
                     make_reference, transform_q)
@@ -70,6 +73,10 @@ def load_problem(episode_dir: str | Path, twin_dir: str | Path, retarget_dir: st
             if not np.isfinite(p).all():
                 raise SceneError(f"{twin_npz}: object {name!r} has "
                                  "non-finite poses")
+            conf = twin.object_confidence.get(name)
+            if conf is not None:  # low-confidence frames: from the confident neighbours
+                p = interpolate_low_confidence(
+                    p, conf[:n], cfg.solve.objective.reference_min_confidence)
             objs.append(SimObject(name, meshes[name], T_sw[None] @ p))
         if not objs:
             raise SceneError(f"{twin_npz}: no object poses")
