@@ -15,6 +15,11 @@ For every task × seed: synthesise the episode, run ``build_twin`` and measure:
   object_pos_err_median_m / object_pos_err_p90_m / object_rot_err_median_deg
                             task object, frames where it is visible in the true label
                             image (>= 30 px); rotation error is symmetry-aware (below)
+  ref_pos_err_* / ref_rot_err_*
+                            the same errors, every frame, of the poses the solver's reference
+                            is built from: frames whose twin confidence is below
+                            solve.objective.reference_min_confidence interpolated from the
+                            confident ones (engine/sim/problem.py); median / p90 / max
   seconds_per_frame         build_twin wall time / frames
 
 Rotation symmetry: bodies of revolution (mustard, water bottle: the nozzle is a few mm
@@ -78,16 +83,20 @@ def _depth_quality(ep, backend, stride: int, frames: int, max_depth_m: float = 3
 
 def _one(task: str, seed: int, root: Path, width: int, height: int, twin_depth: str,
          depth_stride: int, max_frames: int | None = None, room: str = "plain",
-         stereo_codec: str = "mp4v") -> dict:
-    from engine.config import SynthConfig, TwinConfig
+         stereo_codec: str = "mp4v", hand_tracks: str = "iid") -> dict:
+    from engine.config import ObjectiveConfig, SynthConfig, TwinConfig
     from engine.episode import read_episode
     from engine.synth.generate import synthesize
     from engine.twin import (StereoDenseDepth, StereoSGBMDepth, build_twin, mesh_symmetry,
                              rotation_error_deg)
+    from engine.twin.track_filter import interpolate_low_confidence
 
     out = root / f"{task}_{seed}"
+    # hand tracks as configs/real_camera.yaml gives them (realistic, 8 mm) or i.i.d. 5 mm
+    noise = dict(keypoint_noise_m=0.008) if hand_tracks == "realistic" else {}
     synthesize(task, seed, out, SynthConfig(width=width, height=height, preview=False,
-                                            room=room, stereo_codec=stereo_codec))
+                                            room=room, stereo_codec=stereo_codec,
+                                            hand_tracks=hand_tracks, **noise))
     ep = read_episode(out)
     n = ep.num_frames if max_frames is None else min(ep.num_frames, int(max_frames))
     # stereo depth quality: the sparse SGBM and the dense (filled) backend
@@ -111,6 +120,14 @@ def _one(task: str, seed: int, root: Path, width: int, height: int, twin_depth: 
     pos = np.linalg.norm(est[:, :3, 3] - gt_p[:, :3, 3], axis=1)[vis]
     rot = np.array([rotation_error_deg(a[:3, :3], b[:3, :3], sym)
                     for a, b in zip(est[vis], gt_p[vis])])
+    # what the solver's reference is built from: low-confidence frames interpolated
+    # (engine/sim/problem.py, solve.objective.reference_min_confidence), all frames
+    conf = getattr(twin, "object_confidence", {}).get(name)
+    ref = est if conf is None else interpolate_low_confidence(
+        est, conf, ObjectiveConfig().reference_min_confidence)
+    ref_pos = np.linalg.norm(ref[:, :3, 3] - gt_p[:, :3, 3], axis=1)
+    ref_rot = np.array([rotation_error_deg(a[:3, :3], b[:3, :3], sym)
+                        for a, b in zip(ref, gt_p)])
     return dict(task=task, seed=seed, frames=n, task_object=name, symmetry=sym,
                 depth_absrel=sgbm["absrel"], depth_valid_fraction=sgbm["valid"],
                 depth_valid_fraction_in_range=sgbm["valid_in_range"],
@@ -121,8 +138,15 @@ def _one(task: str, seed: int, root: Path, width: int, height: int, twin_depth: 
                 object_pos_err_median_m=float(np.median(pos)),
                 object_pos_err_p90_m=float(np.percentile(pos, 90)),
                 object_rot_err_median_deg=float(np.median(rot)),
+                ref_pos_err_median_m=float(np.median(ref_pos)),
+                ref_pos_err_p90_m=float(np.percentile(ref_pos, 90)),
+                ref_pos_err_max_m=float(ref_pos.max()),
+                ref_rot_err_median_deg=float(np.median(ref_rot)),
+                ref_rot_err_max_deg=float(ref_rot.max()),
+                mean_confidence=None if conf is None else float(np.mean(conf)),
+                reacquisitions=int(sum(r.get("reacquired", False) for r in twin.track_log)),
                 visible_frames=int(vis.sum()), twin_depth_source=twin.depth_source,
-                room=room, stereo_codec=stereo_codec,
+                room=room, stereo_codec=stereo_codec, hand_tracks=hand_tracks,
                 twin_match_fraction=twin.match_fraction,
                 twin_fill_frames=int(sum(r.get("depth") == "filled" for r in twin.track_log)),
                 table_height_err_m=abs(twin.alignment.table_height_m
@@ -149,6 +173,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="synth.room of the synthesised episodes")
     ap.add_argument("--stereo-codec", default="mp4v", choices=["mp4v", "ffv1"],
                     help="synth.stereo_codec (ffv1 = lossless right view)")
+    ap.add_argument("--hand-tracks", default="iid", choices=["iid", "realistic"],
+                    help="synth.hand_tracks (realistic = configs/real_camera.yaml's: "
+                         "dropouts, occlusion-grown noise, 8 mm keypoint noise)")
     a = ap.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory(prefix="twin-quality-") as tmp:
@@ -156,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
             for seed in range(a.seed_start, a.seed_start + a.seeds):
                 try:
                     r = _one(task, seed, Path(tmp), a.width, a.height, a.twin_depth,
-                             a.depth_stride, a.max_frames, a.room, a.stereo_codec)
+                             a.depth_stride, a.max_frames, a.room, a.stereo_codec,
+                             a.hand_tracks)
                 except Exception as e:  # one bad episode fails alone, reported
                     r = dict(task=task, seed=seed, error=f"{type(e).__name__}: {e}")
                 rows.append(r)
@@ -167,17 +195,21 @@ def main(argv: list[str] | None = None) -> int:
             "hand_mask_iou", "object_pos_err_median_m",
             "object_pos_err_p90_m", "object_rot_err_median_deg", "seconds_per_frame",
             "table_height_err_m")
+    ref_keys = ("ref_pos_err_median_m", "ref_pos_err_p90_m", "ref_pos_err_max_m",
+                "ref_rot_err_median_deg", "ref_rot_err_max_deg")
     ok = [r for r in rows if "error" not in r]
 
     def agg(rs: list[dict]) -> dict:
-        return {k: float(np.mean([r[k] for r in rs])) for k in keys} if rs else {}
+        return {k: float(np.mean([r[k] for r in rs])) for k in keys
+                + tuple(k for k in ref_keys if all(k in r for r in rs))} if rs else {}
 
     report = dict(
         per_task={t: agg([r for r in ok if r["task"] == t]) for t in a.tasks},
         overall=agg(ok), episodes=rows, failed=len(rows) - len(ok),
         config=dict(seeds=a.seeds, seed_start=a.seed_start, width=a.width, height=a.height,
                     twin_depth=a.twin_depth, max_frames=a.max_frames,
-                    depth_stride=a.depth_stride, room=a.room, stereo_codec=a.stereo_codec),
+                    depth_stride=a.depth_stride, room=a.room, stereo_codec=a.stereo_codec,
+                    hand_tracks=a.hand_tracks),
         machine=dict(platform=platform.platform(), python=sys.version.split()[0],
                      cpus=os.cpu_count()),
         targets=dict(hand_mask_iou=">= 0.85", object_pos_err_median_m="<= 0.01",
