@@ -148,6 +148,10 @@ def test_object_tracking_and_alignment(ep, twin, tmp_path: Path) -> None:
     assert art.object_poses[name].shape == (FRAMES, 4, 4)
     np.testing.assert_array_equal(art.object_poses[name], twin.object_poses[name])
     np.testing.assert_array_equal(art.T_sim_world, twin.alignment.T_sim_world)
+    conf = twin.object_confidence[name]  # tracked on the given depth: mostly confident
+    assert conf.shape == (FRAMES,) and 0.0 <= conf.min() and conf.max() <= 1.0
+    assert np.median(conf[vis]) > 0.5, np.median(conf[vis])
+    np.testing.assert_array_equal(art.object_confidence[name], conf)
 
 
 def test_object_never_visible(ep, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -209,3 +213,22 @@ def test_estimated_depth_is_kept_and_fits_use_matches(ep, twin, tmp_path: Path) 
     assert TwinArtifact.read(tmp_path).depth_mm is None  # not loaded unless asked
     write_twin(twin, tmp_path)  # a given-depth twin over it: no stale depth file left
     assert not (tmp_path / TwinArtifact.DEPTH_NPZ).exists()
+
+
+def test_given_poses_pass_through_with_confidence_one(ep, monkeypatch: pytest.MonkeyPatch,
+                                                      tmp_path: Path) -> None:
+    """Given object poses (object_poses.npz) are used bit for bit, with confidence 1 on
+    every frame, so the solver's reference interpolates nothing."""
+    from engine.twin.track_filter import interpolate_low_confidence
+    given = {k: np.asarray(v) for k, v in ep.gt_object_poses().items()}
+    monkeypatch.setattr(ep, "object_poses", lambda: given)
+    res = build_twin(ep, TwinConfig(depth_source="given"), max_frames=5)
+    for name, p in res.object_poses.items():
+        np.testing.assert_array_equal(p, given[name][:5])
+        np.testing.assert_array_equal(res.object_confidence[name], np.ones(5, np.float32))
+        assert res.pose_source[name] == "given"
+        assert interpolate_low_confidence(p, res.object_confidence[name], 0.3) is p
+    write_twin(res, tmp_path)
+    art = TwinArtifact.read(tmp_path)
+    assert set(art.object_confidence) == set(given)
+    assert art.summary["version"] == "3"
