@@ -283,3 +283,28 @@ def test_mjx_imports_quietly_without_warp():
         [sys.executable, "-c", block + "from engine.sim.mjx_import import import_mjx; "
          "print(import_mjx().__name__)"], capture_output=True, text=True, env=env, check=True)
     assert quiet.stdout == "mujoco.mjx\n"
+
+
+def test_half_turn_symmetry_of_the_hammer():
+    """The hammer (handle along x, head a vertical cylinder) is the same object after a
+    half turn about its handle: its mesh is detected as ``x2``, and the objective, the
+    truth-scored replay and the twin's measure count that flip as no error (a quarter
+    turn still is one)."""
+    from engine.sim.objective import symmetric_angle
+    from engine.sim.true_replay import _rotation_error
+    from engine.synth.objects import hammer
+    from engine.twin import mesh_symmetry, rotation_error_deg
+
+    mesh = hammer(np.random.default_rng(0)).mesh()
+    assert mesh_symmetry(mesh, 0.03) == "x2" == mesh_symmetry(mesh)
+    base = Rotation.from_euler("zyx", [0.7, -0.2, 0.4])
+    flip = base * Rotation.from_euler("x", np.pi)
+    quarter = base * Rotation.from_euler("x", np.pi / 2)
+    wxyz = lambda r: np.roll(r.as_quat(), 1)  # noqa: E731
+    assert symmetric_angle(wxyz(flip), wxyz(base), "x2") < 1e-6
+    assert np.isclose(symmetric_angle(wxyz(flip), wxyz(base), "none"), np.pi)
+    assert np.isclose(symmetric_angle(wxyz(quarter), wxyz(base), "x2"), np.pi / 2)
+    R, Rf = base.as_matrix(), flip.as_matrix()
+    assert _rotation_error(Rf, R, "x2") < 1e-6 and np.isclose(_rotation_error(Rf, R, "none"), np.pi)
+    assert rotation_error_deg(Rf, R, "x2") < 1e-4
+    assert np.isclose(rotation_error_deg(quarter.as_matrix(), R, "x2"), 90.0)

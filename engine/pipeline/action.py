@@ -58,6 +58,7 @@ RETARGET = Stage(name="retarget", version="2", run=_retarget, config_section=("r
                  inputs=("episode", "ingest", "twin"))
 # v3: the artifact holds the compiled scene (scene.mjb + scene.json) for render;
 # v4: the warm start carried across chunks, poses read at the end of each control step;
-# v5: a sample whose state turns non-finite (unstable physics) terminates there
-SOLVE = Stage(name="solve", version="5", run=_solve, config_section=("sim", "solve"),
+# v5: a sample whose state turns non-finite (unstable physics) terminates there;
+# v6: rotation errors modulo half-turn symmetries too (the hammer: x2)
+SOLVE = Stage(name="solve", version="6", run=_solve, config_section=("sim", "solve"),
               inputs=("episode", "twin", "retarget"))

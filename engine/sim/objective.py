@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from engine.config import ObjectiveConfig
 from engine.robots import XHAND, Embodiment
+from engine.twin.symmetry import group_quats
 
 from .rollout import Trajectory
 
@@ -43,22 +44,17 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def symmetric_angle(q_sim: np.ndarray, q_ref: np.ndarray, symmetry: str) -> np.ndarray:
-    """Rotation error (rad) modulo the object's symmetry: ``"z"`` (a body of revolution:
-    the angle between the z axes — its spin is unobservable, and a tracker's estimate of
-    it is noise), ``"z4"`` (the least geodesic angle over quarter turns about z), else the
-    geodesic angle."""
+    """Rotation error (rad) modulo the object's symmetry (:mod:`engine.twin.symmetry`):
+    ``"z"`` (a body of revolution: the angle between the z axes — its spin is
+    unobservable, and a tracker's estimate of it is noise), a finite group (``"z4"``,
+    ``"x2"``, ... : the least geodesic angle over its elements), else the geodesic angle."""
     if symmetry == "z":
         d = np.sum(_z_axis(q_sim) * _z_axis(q_ref), -1)
         return np.arccos(np.clip(d, -1.0, 1.0))
-    if symmetry == "z4":
-        out = None
-        for k in range(4):
-            h = k * np.pi / 4  # half of the k quarter turns
-            r = np.array([np.cos(h), 0.0, 0.0, np.sin(h)])
-            a = quat_angle(_qmul(q_sim, np.broadcast_to(r, q_sim.shape)), q_ref)
-            out = a if out is None else np.minimum(out, a)
-        return out
-    return quat_angle(q_sim, q_ref)
+    out = quat_angle(q_sim, q_ref)
+    for r in group_quats(symmetry)[1:]:
+        out = np.minimum(out, quat_angle(_qmul(q_sim, np.broadcast_to(r, q_sim.shape)), q_ref))
+    return out
 
 
 def tracking_error(obj_pos: np.ndarray, obj_quat: np.ndarray, ref_pos: np.ndarray,

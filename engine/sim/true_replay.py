@@ -49,6 +49,8 @@ from scipy.spatial.transform import Rotation
 from engine.config import EngineConfig, ObjectiveConfig
 from engine.episode import read_episode
 
+from engine.twin.symmetry import rotation_angle_sym
+
 from .problem import load_problem
 from .scene import SceneError
 
@@ -101,20 +103,10 @@ class TrueScore:
 
 
 def _rotation_error(R_sim: np.ndarray, R_true: np.ndarray, symmetry: str) -> np.ndarray:
-    """Angle (rad) between rotation matrices [...,3,3] modulo ``symmetry``: ``"z"`` the
-    angle between the z axes (a body of revolution), ``"z4"`` the least geodesic angle
-    over quarter turns about the body z axis, else arccos((tr(R₁ᵀR₂) − 1)/2)."""
-    if symmetry == "z":
-        c = np.sum(R_sim[..., :, 2] * R_true[..., :, 2], axis=-1)
-        return np.arccos(np.clip(c, -1.0, 1.0))
-
-    def geodesic(A: np.ndarray) -> np.ndarray:
-        tr = np.einsum("...ji,...ji->...", A, R_true)  # tr(Aᵀ R_true)
-        return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
-    if symmetry == "z4":
-        turns = [Rotation.from_euler("z", k * np.pi / 2).as_matrix() for k in range(4)]
-        return np.min([geodesic(R_sim @ Q) for Q in turns], axis=0)
-    return geodesic(R_sim)
+    """Angle (rad) between rotation matrices [...,3,3] modulo ``symmetry``
+    (:func:`engine.twin.symmetry.rotation_angle_sym`: ``"z"`` the angle between the z axes,
+    a finite group the least geodesic angle over its elements)."""
+    return rotation_angle_sym(R_sim, R_true, symmetry)
 
 
 def score_poses(pos: np.ndarray, quat: np.ndarray, true_pos: np.ndarray,

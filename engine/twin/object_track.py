@@ -31,6 +31,7 @@ from scipy.spatial.transform import Rotation
 from engine.episode import CameraIntrinsics
 
 from .errors import BackendUnavailable, TwinError
+from .symmetry import detect_symmetry, rotation_angle_sym
 
 
 def check_mesh(mesh: trimesh.Trimesh, path: str | Path) -> None:
@@ -624,35 +625,12 @@ class FoundationPoseTracker:
 
 def rotation_error_deg(R_est: np.ndarray, R_true: np.ndarray,
                        symmetry: str = "none") -> float:
-    """Geodesic rotation error (degrees). ``symmetry="z"``: the object is rotationally
-    symmetric about its z axis (bottles), so only the z axes are compared;
-    ``"z4"``: 4-fold about z (cubes, square boxes)."""
-    if symmetry == "z":
-        c = float(np.clip(R_est[:, 2] @ R_true[:, 2], -1, 1))
-        return float(np.degrees(np.arccos(c)))
-    best = np.inf
-    for k in range(4 if symmetry == "z4" else 1):
-        S = Rotation.from_euler("z", k * np.pi / 2).as_matrix()
-        Rd = R_true.T @ R_est @ S
-        c = np.clip((np.trace(Rd) - 1) / 2, -1, 1)
-        best = min(best, float(np.degrees(np.arccos(c))))
-    return best
+    """Rotation error (degrees) modulo the object's symmetry (:mod:`engine.twin.symmetry`:
+    ``"z"`` a body of revolution, only the z axes compared; ``"z4"``, ``"x2"``, ... the
+    least geodesic angle over the group)."""
+    return float(np.degrees(rotation_angle_sym(R_est, R_true, symmetry)))
 
 
 def mesh_symmetry(mesh: trimesh.Trimesh, tol_frac: float = 0.01) -> str:
-    """``"z"`` when the mesh is invariant (mean nearest-sample distance below ``tol_frac``
-    of its diagonal) under rotations about its z axis by 30°/45°/100°; ``"z4"`` when only
-    under 90°; else ``"none"``."""
-    pts, _ = trimesh.sample.sample_surface(mesh, 2000, seed=1)
-    tree = cKDTree(pts)
-    tol = tol_frac * float(np.linalg.norm(mesh.extents))
-
-    def inv(a: float) -> bool:
-        R = Rotation.from_euler("z", a, degrees=True).as_matrix()
-        return float(np.mean(tree.query(pts @ R.T)[0])) < tol
-
-    if all(inv(a) for a in (30, 45, 100)):
-        return "z"
-    if inv(90) and inv(180):
-        return "z4"
-    return "none"
+    """The mesh's symmetry label (:func:`engine.twin.symmetry.detect_symmetry`)."""
+    return detect_symmetry(mesh, tol_frac)
