@@ -10,6 +10,7 @@
   bit-packed [N,H,ceil(W/8)] with their ``*_shape``;
 * ``render.json`` — summary (frames, resolution, timings, fps, warnings);
 * ``side_by_side.mp4`` — human | removed | robot, labelled (``visual.preview``);
+* every ``.mp4`` here is an H.264 yuv420p preview (``engine.episode.video.PreviewWriter``);
 * with ground truth only: ``metrics.json``, ``real_robot.mp4`` and ``truth_masks.npz``
   (the true visible-robot and human masks).
 """
@@ -67,7 +68,7 @@ class RenderArtifact:
     def write_data(self, out_dir: str | Path) -> None:
         """The arrays and videos alone (a writer that times itself writes the summary after,
         with :meth:`write_summary`)."""
-        from engine.episode.video import VideoWriter
+        from engine.episode.video import write_preview
 
         if self.frames is None:
             raise ValueError("RenderArtifact.write: frames is None (read without frames)")
@@ -78,9 +79,7 @@ class RenderArtifact:
         if self.removed is not None:
             videos.append((self.REMOVED, self.removed))
         for name, frames in videos:
-            with VideoWriter(out / name, self.fps, frames.shape[2], frames.shape[1]) as vw:
-                for f in frames:
-                    vw.write(f)
+            write_preview(out / name, frames, self.fps)
         np.savez_compressed(out / self.STATES, qpos=self.states,
                             object_names=np.array(self.object_names),
                             T_world_obj=self.T_world_obj)

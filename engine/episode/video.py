@@ -1,8 +1,15 @@
-"""MP4 video helpers. Public frames are RGB uint8 [H, W, 3]; OpenCV's BGR stays inside."""
+"""MP4 video helpers. Public frames are RGB uint8 [H, W, 3]; OpenCV's BGR stays inside.
+
+Two writers: :class:`VideoWriter` (OpenCV: the episode format's own ``rgb.mp4`` in mp4v and
+the lossless FFV1 stereo view) and :class:`PreviewWriter` (PyAV: every preview a person
+looks at — report, Prefect artifacts, exports — as H.264 yuv420p MP4, which browsers play;
+OpenCV's wheel has no H.264 encoder and browsers do not play mp4v).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
+from fractions import Fraction
 from pathlib import Path
 from types import TracebackType
 
@@ -15,6 +22,12 @@ FOURCC = "mp4v"
 #: Lossless codec for streams a matcher reads pixel-exactly (FFV1 in Matroska, RGB kept
 #: exactly through OpenCV's FFmpeg backend): ``VideoWriter(..., fourcc=LOSSLESS_FOURCC)``.
 LOSSLESS_FOURCC = "FFV1"
+
+
+#: The preview codec (PyAV / FFmpeg encoder name), pixel format and constant rate factor.
+PREVIEW_CODEC = "libx264"
+PREVIEW_PIX_FMT = "yuv420p"
+PREVIEW_CRF = 20
 
 
 class VideoWriter:
@@ -56,6 +69,93 @@ class VideoWriter:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close()
+
+
+class PreviewWriter:
+    """Write RGB uint8 frames [height, width, 3] at ``fps`` to a browser-playable MP4:
+    H.264 (libx264, PyAV's bundled FFmpeg), yuv420p, ``+faststart`` (index first, so a
+    ``<video>`` starts before the whole file is read). Width and height must be even
+    (yuv420p halves the chroma planes). Lossy: a preview, never read back as data.
+    Same interface as :class:`VideoWriter` (``write``, ``close``, context manager)."""
+
+    def __init__(self, path: str | Path, fps: float, width: int, height: int,
+                 crf: int = PREVIEW_CRF) -> None:
+        self.path = Path(path)
+        self.width, self.height = int(width), int(height)
+        self.num_frames = 0
+        self._container = None
+        if self.width % 2 or self.height % 2 or self.width <= 0 or self.height <= 0:
+            raise ValueError(f"{self.path}: preview width and height must be even and > 0, "
+                             f"got {self.width}x{self.height}")
+        if not (np.isfinite(fps) and fps > 0):
+            raise ValueError(f"{self.path}: preview fps must be > 0, got {fps}")
+        try:
+            import av
+        except ImportError as e:  # a dependency of the package: a broken install
+            raise EpisodeError(f"{self.path}: writing an H.264 preview needs PyAV "
+                               "(pip install av)") from e
+        try:
+            self._container = av.open(str(self.path), "w", format="mp4",
+                                      options={"movflags": "+faststart"})
+            rate = Fraction(float(fps)).limit_denominator(10000)
+            self._stream = self._container.add_stream(PREVIEW_CODEC, rate=rate)
+            self._stream.width, self._stream.height = self.width, self.height
+            self._stream.pix_fmt = PREVIEW_PIX_FMT
+            self._stream.options = {"crf": str(int(crf)), "preset": "veryfast"}
+        except (OSError, av.error.FFmpegError, ValueError) as e:
+            self._abort()
+            raise EpisodeError(f"{self.path}: cannot open H.264 preview for writing "
+                               f"({type(e).__name__}: {e})") from e
+
+    def write(self, rgb: np.ndarray, name: str = "rgb") -> None:
+        """Append one frame; ``name`` is used in the error message for a bad frame."""
+        import av
+
+        if self._container is None:
+            raise EpisodeError(f"{self.path}: preview writer is closed")
+        check_rgb(rgb, self.height, self.width, name)
+        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+        frame.pts = self.num_frames
+        for packet in self._stream.encode(frame):
+            self._container.mux(packet)
+        self.num_frames += 1
+
+    def close(self) -> None:
+        """Flush the encoder and finish the file (an MP4 is unreadable until then)."""
+        if self._container is None:
+            return
+        try:
+            for packet in self._stream.encode(None):
+                self._container.mux(packet)
+        finally:
+            self._abort()
+
+    def _abort(self) -> None:
+        if self._container is not None:
+            self._container.close()
+            self._container = None
+
+    def __enter__(self) -> PreviewWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+
+def write_preview(path: str | Path, frames: Iterable[np.ndarray] | np.ndarray,
+                  fps: float) -> Path:
+    """Write RGB uint8 frames [N, H, W, 3] (an array or any iterable of [H, W, 3]) as an
+    H.264 preview MP4 (:class:`PreviewWriter`); returns ``path``."""
+    it = iter(frames)
+    first = next(it, None)
+    if first is None:
+        raise ValueError(f"{path}: no frames for the preview")
+    with PreviewWriter(path, fps, first.shape[1], first.shape[0]) as vw:
+        vw.write(first, "frame 0")
+        for k, f in enumerate(it, 1):
+            vw.write(f, f"frame {k}")
+    return Path(path)
 
 
 def check_rgb(rgb: np.ndarray, height: int, width: int, name: str = "rgb") -> None:

@@ -52,10 +52,12 @@ def _solve(ctx: StageContext) -> dict[str, Any]:
 # v2: twin_depth.npz (the estimated depth, when not given); fits on stereo matches only
 TWIN = Stage(name="twin", version="2", run=_twin, config_section="twin",
              inputs=("episode", "ingest"))
-RETARGET = Stage(name="retarget", version="2", run=_retarget, config_section=("robot", "retarget"),
+# retarget v3: overlay.mp4 is an H.264 preview (was mp4v)
+RETARGET = Stage(name="retarget", version="3", run=_retarget, config_section=("robot", "retarget"),
                  inputs=("episode", "ingest", "twin"))
 # v3: the artifact holds the compiled scene (scene.mjb + scene.json) for render;
 # v4: the warm start carried across chunks, poses read at the end of each control step;
-# v5: a sample whose state turns non-finite (unstable physics) terminates there
-SOLVE = Stage(name="solve", version="5", run=_solve, config_section=("sim", "solve"),
+# v5: a sample whose state turns non-finite (unstable physics) terminates there;
+# v6: preview.mp4 is an H.264 preview (was mp4v)
+SOLVE = Stage(name="solve", version="6", run=_solve, config_section=("sim", "solve"),
               inputs=("episode", "twin", "retarget"))

@@ -100,8 +100,9 @@ def _commit(ctx: StageContext) -> dict[str, Any]:
 
 
 # v3: reads the solver's compiled scene (no rebuild), writes lossless frames; "sim" and
-# "retarget" left the key (the solve key already carries them)
-RENDER = Stage(name="render", version="3", run=_render, config_section=("visual",),
+# "retarget" left the key (the solve key already carries them);
+# v4: the .mp4 previews are H.264 yuv420p (were mp4v)
+RENDER = Stage(name="render", version="4", run=_render, config_section=("visual",),
                inputs=("episode", "twin", "solve"))
 # v5: stores render's lossless frames (v4 decoded observation.mp4)
 COMMIT = Stage(name="commit", version="5", run=_commit, config_section="store",

@@ -170,7 +170,7 @@ def run_trial(model: Any, task: str, seed: int, out_dir: str | os.PathLike[str],
     error; a model that does not fit the world raises (:class:`EvalError`)."""
     import torch
 
-    from engine.episode import VideoWriter
+    from engine.episode import PreviewWriter
     from engine.episode.draw import put_label
     from engine.sim.robot_world import RobotWorld, RobotWorldError
     from engine.store.frame_index import resize_rgb
@@ -239,7 +239,7 @@ def run_trial(model: Any, task: str, seed: int, out_dir: str | os.PathLike[str],
     label = f"seed {seed}: {'success' if row['success'] else 'fail'}"
     colour = GREEN if row["success"] else RED
     th, tw = tiles[0].shape[:2]
-    with VideoWriter(out / f"seed-{seed}.mp4", synth.fps, tw, th) as vw:
+    with PreviewWriter(out / f"seed-{seed}.mp4", synth.fps, tw, th) as vw:
         for k, tile in enumerate(tiles):
             tile = tile.copy()
             put_label(tile, label, (6, 16), rgb=colour, scale=0.45)
@@ -277,7 +277,7 @@ def write_grid(videos: Sequence[str | os.PathLike[str]], path: str | os.PathLike
                fps: float) -> int:
     """Tile the trial videos (same tile size) into one mp4 at ``path``; a shorter video
     holds its last frame, empty cells are black. Returns the frame count (the longest)."""
-    from engine.episode import VideoWriter, read_video
+    from engine.episode import PreviewWriter, read_video
 
     clips = [read_video(v) for v in videos]
     if not clips:
@@ -285,7 +285,7 @@ def write_grid(videos: Sequence[str | os.PathLike[str]], path: str | os.PathLike
     rows, cols = _grid_shape(len(clips))
     h, w = clips[0].shape[1:3]
     n = max(len(c) for c in clips)
-    with VideoWriter(path, fps, cols * w, rows * h) as vw:
+    with PreviewWriter(path, fps, cols * w, rows * h) as vw:
         for t in range(n):
             frame = np.zeros((rows * h, cols * w, 3), np.uint8)
             for k, c in enumerate(clips):

@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from engine.episode import Episode
 from engine.episode.draw import draw_skeleton, put_label
-from engine.episode.video import VideoWriter
+from engine.episode.video import PreviewWriter
 from engine.robots import XHAND, Embodiment
 
 ROBOT_ALPHA = 0.65
@@ -55,7 +55,7 @@ def write_overlay(ep: Episode, q_ref: dict[str, np.ndarray], path: str | Path,
     adr = {s: m.jnt_qposadr[m.joint(f"{s}_wrist_x").id] for s in sides}
     n = ep.num_frames if max_frames is None else min(ep.num_frames, int(max_frames))
     path = Path(path)
-    with mujoco.Renderer(m, H, W) as r, VideoWriter(path, ep.fps, 2 * W, H) as vw:
+    with mujoco.Renderer(m, H, W) as r, PreviewWriter(path, ep.fps, 2 * W, H) as vw:
         r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
         for i in range(n):
             rgb = ep.read_rgb(i)

@@ -64,7 +64,7 @@ def render_preview(problem: Problem, res: SolveResult, path: Path, width: int = 
     import mujoco
 
     from engine.episode.draw import put_label
-    from engine.episode.video import VideoWriter
+    from engine.episode.video import PreviewWriter
 
     sc = problem.scene
     m = sc.model
@@ -76,7 +76,7 @@ def render_preview(problem: Problem, res: SolveResult, path: Path, width: int = 
     cam.distance, cam.azimuth, cam.elevation = 1.0, 15.0, -35.0  # behind the robot
     C = res.metrics.c
     n = int(np.isfinite(res.e).sum())
-    with mujoco.Renderer(m, h, width) as r, VideoWriter(path, sc.fps, width, h) as vw:
+    with mujoco.Renderer(m, h, width) as r, PreviewWriter(path, sc.fps, width, h) as vw:
         r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
         for t in range(n):
             d.qpos[:] = res.qpos[t]

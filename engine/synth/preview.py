@@ -11,7 +11,7 @@ import numpy as np
 
 from engine.episode import read_episode
 from engine.episode.draw import SKELETON, draw_skeleton  # noqa: F401 (re-exported)
-from engine.episode.video import VideoWriter
+from engine.episode.video import PreviewWriter
 
 OBJECT_COLORS = np.array([[0, 0, 0], [255, 80, 80], [80, 200, 255], [255, 220, 60],
                           [120, 255, 120], [220, 120, 255], [255, 160, 60]], np.uint8)
@@ -74,7 +74,7 @@ def write_preview(out_dir: Path, frames: list, tracks, T_world_cam: np.ndarray, 
     pw = cfg.preview_video_width
     ph = int(round(pw * cfg.height / cfg.width / 2)) * 2
     video_path = pdir / "preview.mp4"
-    with VideoWriter(video_path, fps, 3 * pw, ph) as vw:
+    with PreviewWriter(video_path, fps, 3 * pw, ph) as vw:
         for k, rgb in enumerate(ep.rgb_frames()):
             a = draw_skeleton(rgb.copy(), tracks.keypoints[k, slot], T_world_cam[k], K)
             depth = ep.depth(k)

@@ -25,7 +25,7 @@ from engine.artifacts import (RenderArtifact, SavedScene, SolveArtifact, TwinArt
 from engine.config import EngineConfig
 from engine.episode import read_episode
 from engine.episode.draw import put_label
-from engine.episode.video import VideoWriter
+from engine.episode.video import PreviewWriter, write_preview
 from engine.errors import EgoEngineError
 
 from .objects import object_layer
@@ -35,7 +35,7 @@ from .robot import blend, frame_states, object_poses, render_robot, robot_in_vie
 __all__ = ["RenderError", "egomimic_style", "measure", "read_masks", "run_render"]
 
 Progress = Callable[[int, int, str], None]
-VERSION = "3"
+VERSION = "4"  # the render stage's version (engine/pipeline/visual.py RENDER)
 
 
 class RenderError(EgoEngineError, ValueError):
@@ -186,22 +186,16 @@ def measure(ep, scene: SavedScene, states, names, T_world_obj, T_sim_cam, rgb, r
         fd=dict(encoder=vc.fd_encoder, weights=vc.fd_weights, **{k: round(v, 4)
                                                                  for k, v in fd.items()}),
         robot_pixels_true=int(vis.sum()), robot_pixels_ours=int(M.sum()))
-    _write_video(out / RenderArtifact.REAL_ROBOT, real, ep.fps)
+    write_preview(out / RenderArtifact.REAL_ROBOT, real, ep.fps)
     np.savez_compressed(out / RenderArtifact.TRUTH_MASKS, **pack_masks(vis, "robot"),
                         **pack_masks(gt_human, "human"))
     return metrics
 
 
-def _write_video(path: Path, frames: np.ndarray, fps: float) -> None:
-    with VideoWriter(path, fps, frames.shape[2], frames.shape[1]) as vw:
-        for f in frames:
-            vw.write(f)
-
-
 def _side_by_side(path: Path, rgb: np.ndarray, removed: np.ndarray, obs: np.ndarray,
                   fps: float) -> None:
     N, H, W = rgb.shape[:3]
-    with VideoWriter(path, fps, 3 * W, H) as vw:
+    with PreviewWriter(path, fps, 3 * W, H) as vw:
         for t in range(N):
             row = np.concatenate([rgb[t], removed[t], obs[t]], axis=1)
             for k, txt in enumerate(("human", "removed", "robot")):
