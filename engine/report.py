@@ -1,6 +1,7 @@
 """An HTML report of a dataset store: per committed episode, a strip of side-by-side
-frames (human | removed | robot), the solver and visual metrics, and links to the videos
-and artifacts it came from (the provenance's stage keys point into ``artifacts/``).
+frames (human | removed | robot), the preview videos embedded with ``<video>`` (H.264, see
+``engine.episode.video.PreviewWriter``), the solver and visual metrics, and links to the
+artifacts it came from (the provenance's stage keys point into ``artifacts/``).
 
     egoengine report STORE [--out STORE/report.html] [--work DIR]
 """
@@ -15,7 +16,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from engine.artifacts import RenderArtifact, SolveArtifact
+from engine.artifacts import RenderArtifact, RetargetArtifact, SolveArtifact
 from engine.store.artifacts import ArtifactStore
 from engine.store.store import DatasetStore, StoreError, is_url
 
@@ -30,6 +31,13 @@ def _strip(video: Path, out_png: Path, n: int = 4) -> bool:
         frames = [vr.read(int(i)) for i in idx]
     cv2.imwrite(str(out_png), cv2.cvtColor(np.concatenate(frames, 0), cv2.COLOR_RGB2BGR))
     return True
+
+
+def _video(path: Path, title: str) -> str:
+    """A ``<video>`` of a preview mp4 (by its file URI), captioned ``title``."""
+    return (f"<figure><video controls muted preload='auto' src='{path.as_uri()}' "
+            f"title='{html.escape(title)}'></video><figcaption>{html.escape(title)}"
+            "</figcaption></figure>")
 
 
 def _fmt(v: Any) -> str:
@@ -74,7 +82,9 @@ def write_report(store_path: str | Path, out: str | Path | None = None,
     parts = [f"<html><head><meta charset='utf-8'><title>EgoEngine report</title>"
              "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
              "td,th{border:1px solid #ccc;padding:2px 8px;text-align:left}"
-             "img{max-width:100%}</style></head><body>",
+             "img{max-width:100%}video{max-width:100%;display:block}"
+             "figure{display:inline-block;margin:0 1em 1em 0;vertical-align:top}"
+             "</style></head><body>",
              f"<h1>EgoEngine dataset report</h1><p>Store <code>{html.escape(str(root))}"
              f"</code>: {len(store.episodes())} committed episodes.</p>"]
     for info in store.episodes():
@@ -82,6 +92,7 @@ def write_report(store_path: str | Path, out: str | Path | None = None,
         keys = ep.provenance.get("stage_keys", {})
         render_dir = _artifact_dir(arts, "render", keys.get("render"))
         solve_dir = _artifact_dir(arts, "solve", keys.get("solve"))
+        retarget_dir = _artifact_dir(arts, "retarget", keys.get("retarget"))
         m = dict(ep.metrics)
         vis = m.pop("visual", {}) or {}
         parts.append(f"<h2>{html.escape(info.id)} <small>({html.escape(info.task)}, "
@@ -99,13 +110,17 @@ def write_report(store_path: str | Path, out: str | Path | None = None,
                 rows.append((f"visual {k}", _fmt(v)))
         parts.append("<table><tr><th>metric</th><th>value</th></tr>" + "".join(
             f"<tr><td>{html.escape(k)}</td><td>{v}</td></tr>" for k, v in rows) + "</table>")
-        links = [(render_dir / f, f) for f in RenderArtifact.PREVIEWS if render_dir is not None]
-        links += [(solve_dir / f, f"solve {f}") for f in (SolveArtifact.PREVIEW,
+        files = [(render_dir / f, f) for f in RenderArtifact.PREVIEWS if render_dir is not None]
+        files += [(solve_dir / f, f"solve {f}") for f in (SolveArtifact.PREVIEW,
                                                           SolveArtifact.SUMMARY)
                   if solve_dir is not None]
+        if retarget_dir is not None:
+            files.append((retarget_dir / RetargetArtifact.OVERLAY,
+                          f"retarget {RetargetArtifact.OVERLAY}"))
+        files = [(p, t) for p, t in files if p.is_file()]
+        parts.append("".join(_video(p, t) for p, t in files if p.suffix == ".mp4"))
         parts.append("<p>" + " · ".join(
-            f"<a href='{p.as_uri()}'>{html.escape(t)}</a>" for p, t in links if p.is_file())
-            + "</p>")
+            f"<a href='{p.as_uri()}'>{html.escape(t)}</a>" for p, t in files) + "</p>")
         parts.append(f"<p><small>provenance: <code>{html.escape(json.dumps(ep.provenance))}"
                      "</code></small></p>")
     parts.append("</body></html>")
