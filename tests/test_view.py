@@ -68,7 +68,7 @@ def test_view_store_episode_and_episode_folder(convert_flow_store: Path, tmp_pat
                 "world/retarget/right/wrist", "world/retarget/right/tips",
                 "world/retarget/right/palm", "world/solve/wrist", "solve/chunks",
                 "plots/solve/tracking_error", "plots/solve/mode",
-                "plots/retarget/right/right_thumb_bend", "plots/solve/right_thumb_bend",
+                "plots/retarget/right/right_thumb_bend", "plots/solve/fingers/right_thumb_bend",
                 "plots/store/proprio/right_wrist_x", "plots/store/action/right_wrist_x_act"}
     assert {"/" + e for e in expected} <= set(rows), sorted(rows)
     assert {"Pinhole:image_from_camera", "Pinhole:resolution"} <= cols["/world/camera/image"]

@@ -32,13 +32,15 @@ frame / fps in seconds; solver control step t is drawn at frame t + 1, the state
     world/retarget/<side>/{palm,tips}       Points3D of the retargeted palm and fingertips
     world/solve/wrist                       Transform3D of the executed wrist (solve.npz)
     plots/retarget/<side>/<joint>           Scalars: reference finger joints (rad)
-    plots/solve/<joint>                     Scalars: executed finger joints (rad)
+    plots/solve/fingers/<joint>             Scalars: executed finger joints (rad)
     plots/solve/tracking_error              Scalars: e_t (and plots/solve/threshold C)
     plots/solve/mode                        Scalars: chunk mode level (replay 0, mpc 1, rl 2)
     solve/chunks                            TextLog per chunk: mode, steps, feasible
     plots/store/{proprio,action}/<column>   Scalars of the store episode's columns
 
-Saved offline through a file sink (``RecordingStream.save``): no viewer is started.
+Saved offline through a file sink (``RecordingStream.save``) with a default blueprint
+(:func:`blueprint`: the 3D world, the three camera images, the curves, the chunk log): no
+viewer is started.
 """
 
 from __future__ import annotations
@@ -343,7 +345,7 @@ def _log_solve(rec: rr.RecordingStream, folder: Path, fps: float) -> None:
         and art.finger_q_rad.shape[1] and len(art.joint_names) >= art.finger_q_rad.shape[1] \
         else [f"finger_{j}" for j in range(art.finger_q_rad.shape[-1])]
     for j, name in enumerate(names):
-        _scalars(rec, f"plots/solve/{name}", frames, art.finger_q_rad[:, j], fps)
+        _scalars(rec, f"plots/solve/fingers/{name}", frames, art.finger_q_rad[:, j], fps)
     _scalars(rec, "plots/solve/tracking_error", frames, art.tracking_error, fps)
     C = art.summary.get("c")
     if isinstance(C, (int, float)):
@@ -357,10 +359,15 @@ def _log_solve(rec: rr.RecordingStream, folder: Path, fps: float) -> None:
         start, steps, mode = int(c.get("start", 0)), int(c.get("steps", 0)), str(c.get("mode"))
         level[start:start + steps] = MODE_LEVEL.get(mode, np.nan)
         _set_frame(rec, start + 1, fps)
+        text = f"chunk at step {start}: {mode}, {steps} steps"
+        if c.get("feasible") is not None:
+            text += f", feasible={c['feasible']}"
+        if c.get("tau") is not None and int(c["tau"]) < steps:
+            text += f", terminated after {c['tau']} steps"
+        if c.get("backtracked"):
+            text += " (backtracked)"
         rec.log("solve/chunks", rr.TextLog(
-            f"chunk at step {start}: {mode}, {steps} steps, feasible={c.get('feasible')}"
-            + (" (backtracked)" if c.get("backtracked") else ""),
-            level="INFO" if c.get("feasible", True) else "WARN"))
+            text, level="INFO" if c.get("feasible", True) else "WARN"))
     _scalars(rec, "plots/solve/mode", frames, level, fps)
 
 
@@ -390,6 +397,32 @@ def _log_store(rec: rr.RecordingStream, sep: EpisodeReader) -> None:
             _scalars(rec, f"plots/store/{what}/{name}", frames, a[:, j], fps)
 
 
+def blueprint() -> Any:
+    """The recording's default layout: the 3D world over the human / removed / robot images
+    (left), the reference, executed and stored curves and the chunk log (right)."""
+    import rerun.blueprint as rrb
+
+    def image(name: str) -> Any:
+        return rrb.Spatial2DView(origin="world/camera/image", contents=f"$origin/{name}",
+                                 name=name)
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(rrb.Spatial3DView(origin="world", name="world"),
+                         rrb.Horizontal(image("rgb"), image("removed"), image("robot")),
+                         row_shares=[3, 2]),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="plots/retarget", name="retarget q_ref (rad)"),
+                rrb.TimeSeriesView(origin="plots/solve/fingers", name="solve fingers (rad)"),
+                rrb.TimeSeriesView(origin="plots/solve", name="tracking error, chunk mode",
+                                   contents=["$origin/tracking_error", "$origin/threshold",
+                                             "$origin/mode"]),
+                rrb.TimeSeriesView(origin="plots/store", name="store proprio / action"),
+                rrb.TextLogView(origin="solve/chunks", name="solver chunks")),
+            column_shares=[3, 2]),
+        collapse_panels=True)
+
+
 def write_recording(path: str | Path, rrd: str | Path, *, episode_id: str | None = None,
                     work: str | Path | None = None) -> dict[str, Any]:
     """Write the Rerun recording of ``path`` (an episode folder or a dataset store; see the
@@ -400,7 +433,7 @@ def write_recording(path: str | Path, rrd: str | Path, *, episode_id: str | None
     out = Path(rrd)
     out.parent.mkdir(parents=True, exist_ok=True)
     rec = rr.RecordingStream("egoengine", recording_id=f"egoengine-{src.episode_id}")
-    rec.save(out)
+    rec.save(out, default_blueprint=blueprint())
     try:
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         fps = src.fps
