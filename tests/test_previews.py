@@ -56,6 +56,9 @@ def test_preview_writer_errors_name_the_file(tmp_path: Path) -> None:
     with PreviewWriter(tmp_path / "w.mp4", 30.0, 64, 48) as vw:
         with pytest.raises(ValueError, match=r"frame 0: expected uint8"):
             vw.write(np.zeros((48, 64, 3), np.float32), "frame 0")
+    from engine.episode import EpisodeError
+    with pytest.raises(EpisodeError, match=r"no_dir/x\.mp4: cannot write the H\.264 preview"):
+        write_preview(tmp_path / "no_dir" / "x.mp4", _smooth(2, 48, 64), 30.0)
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="no chromium (make test installs it)")

@@ -12,6 +12,7 @@ from collections.abc import Iterable, Iterator
 from fractions import Fraction
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 import cv2
 import numpy as np
@@ -116,24 +117,41 @@ class PreviewWriter:
         check_rgb(rgb, self.height, self.width, name)
         frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
         frame.pts = self.num_frames
-        for packet in self._stream.encode(frame):
-            self._container.mux(packet)
+        self._mux(frame)
         self.num_frames += 1
+
+    def _mux(self, frame: Any) -> None:
+        """Encode ``frame`` (``None``: flush) and write its packets; the file itself is
+        opened at the first packet, so I/O errors surface here."""
+        import av
+
+        assert self._container is not None
+        try:
+            for packet in self._stream.encode(frame):
+                self._container.mux(packet)
+        except (OSError, av.error.FFmpegError) as e:
+            self._abort()
+            raise EpisodeError(f"{self.path}: cannot write the H.264 preview "
+                               f"({type(e).__name__}: {e})") from e
 
     def close(self) -> None:
         """Flush the encoder and finish the file (an MP4 is unreadable until then)."""
         if self._container is None:
             return
         try:
-            for packet in self._stream.encode(None):
-                self._container.mux(packet)
+            self._mux(None)
         finally:
             self._abort()
 
     def _abort(self) -> None:
+        import av
+
         if self._container is not None:
-            self._container.close()
-            self._container = None
+            container, self._container = self._container, None
+            try:
+                container.close()
+            except (OSError, ValueError, av.error.FFmpegError):  # a file that never opened
+                pass
 
     def __enter__(self) -> PreviewWriter:
         return self
