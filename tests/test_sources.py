@@ -1,8 +1,9 @@
 """The ablation's training sets (engine/policy/sources.py) from converted episodes: each
 source's frames (human = the episode video as decoded, robot = render's lossless frames,
-bit for bit) and actions (retargeted = the solver's reference, solved = commit's), the same
-names everywhere, ``full`` identical to the committed episode, re-builds skipped, clear
-errors; and the downstream benchmark's smoke run (benchmarks/downstream.py).
+bit for bit, expert = the solved controls replayed and rendered in the episode's own
+synthetic world) and actions (retargeted = the solver's reference, solved = commit's), the
+same names everywhere, ``full`` identical to the committed episode, re-builds skipped, clear
+errors; and the downstream benchmark's smoke run and statistics (benchmarks/downstream.py).
 
 Two tiny synthetic mustard episodes are converted once per module (Replay, OpenCV
 inpainting, no previews) through the convert flow's stages (``engine.pipeline.run_stage``,
@@ -23,6 +24,7 @@ import pytest
 from engine.artifacts import RenderArtifact, RetargetArtifact, SolveArtifact, TwinArtifact
 from engine.config import SynthConfig
 from engine.episode import read_episode
+from engine.policy.evaluate import wilson_interval
 from engine.policy.sources import (SOURCES, EpisodeArtifacts, SourceError, build_source_store,
                                    build_source_stores, converted_episodes)
 from engine.sim.scene import transform_q
@@ -54,7 +56,7 @@ def converted(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def built(converted: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     out = tmp_path_factory.mktemp("sources")
     summary = build_source_stores(converted, out)
-    assert set(summary) == {"human", "visual", "action", "full"}
+    assert set(summary) == {"human", "visual", "action", "full", "expert"}
     return {name: Path(s["store"]) for name, s in summary.items()}
 
 
@@ -75,6 +77,8 @@ def test_each_source_has_its_frames_actions_and_the_same_names(converted: Path,
         q = transform_q(q_ref, twin.T_sim_world).astype(np.float32)
         assert ren.frames is not None and not np.array_equal(ren.frames, human)
         for name, path in built.items():
+            if name == "expert":  # its own test below
+                continue
             got = DatasetStore(path, read_only=True).open_episode(eid)
             frames, actions = {"human": ("human", "retarget"), "visual": ("robot", "retarget"),
                                "action": ("human", "solve"),
@@ -109,6 +113,79 @@ def test_each_source_has_its_frames_actions_and_the_same_names(converted: Path,
         solved = DatasetStore(built["full"]).open_episode(eid).action[...]
         retargeted = DatasetStore(built["human"]).open_episode(eid).action[...]
         assert np.array_equal(solved[:n], retargeted[:n])
+
+
+def test_expert_is_the_solved_controls_replayed_in_the_episodes_own_world(
+        converted: Path, built: dict[str, Path]) -> None:
+    """The expert source: the synthetic world of the episode's (task, seed, synth config)
+    with the robot in it, the solved controls replayed there and rendered by the simulator;
+    frames = the episode's count, the solved actions, the replay's own proprio, the same
+    names; the replay agrees with the solve (recorded in the provenance)."""
+    from engine.sim.robot_world import RobotWorld
+    from engine.visual.robot import finite_steps
+
+    committed = DatasetStore(converted, read_only=True)
+    expert = DatasetStore(built["expert"], read_only=True)
+    for info in committed.episodes():
+        ref, got = committed.open_episode(info.id), expert.open_episode(info.id)
+        art = EpisodeArtifacts.from_store(converted, info.id)
+        assert (got.robot_type, got.proprio_names, got.action_names, got.object_names) == \
+            (ref.robot_type, ref.proprio_names, ref.action_names, ref.object_names)
+        assert (got.task, got.source, got.fps, got.frames, got.metrics) == \
+            (ref.task, ref.source, ref.fps, ref.frames, ref.metrics)
+        rgb = got.rgb[...]
+        assert rgb.shape == (ref.frames, 72, 96, 3) and got.robot_visible_mask is None
+        human = np.stack(list(read_episode(art.episode_dir, validate=False).rgb_frames()))
+        assert not np.array_equal(rgb[0], human[0])  # the robot, not the human
+        assert not np.array_equal(rgb, ref.rgb[...])  # rendered, not render's blend
+        # actions: the solved commands as commit stores them; proprio: the replay's joints,
+        # from the solved trajectory's first state, tracking the solver's rollout
+        assert np.array_equal(got.action[...], ref.action[...])
+        proprio, solved = got.proprio[...], ref.proprio[...]
+        assert np.array_equal(proprio[0], solved[0]) and not np.array_equal(proprio, solved)
+        sol = SolveArtifact.read(art.stage_dir("solve"))
+        n = min(finite_steps(sol.ctrl) + 1, ref.frames)
+        gap = np.linalg.norm(proprio[:n, :3] - solved[:n, :3], axis=1)
+        assert np.median(gap) < 0.002, np.median(gap)
+        # the same world the episode was made in: its first rendered frame is the world's
+        # (task, seed, synth config) with the robot at the solved start state
+        extra = read_episode(art.episode_dir, validate=False).meta.extra
+        with RobotWorld("mustard", extra["seed"], SynthConfig(**extra["synth_config"]),
+                        T_sim_world=sol.T_sim_world, start_q=solved[0].astype(float),
+                        seconds=extra["seconds"]) as w:
+            assert w.n_frames == ref.frames
+            assert np.array_equal(w.render(), rgb[0])
+        prov = got.provenance["training_set"]
+        assert prov["name"] == "expert"
+        agree = prov["agreement"]
+        print(info.id, json.dumps(agree))
+        assert agree["solve_success"] == bool(ref.metrics["sr"])
+        assert agree["success_agrees"] == (agree["solve_success"] == agree["replay_success"])
+        assert agree["frames_compared"] == n
+        errors = agree["object_position_error_m"]
+        assert set(errors) == set(ref.object_names)
+        # the plate is never touched; the bottle follows the solve's for most of the way
+        assert errors["plate"]["max"] < 0.01, errors
+        assert errors["mustard"]["median"] < 0.05, errors
+        poses = got.object_poses[...]
+        assert np.abs(poses[0, :, :3, 3] - ref.object_poses[0, :, :3, 3]).max() < 0.01
+
+
+def test_expert_needs_the_synthetic_world(converted: Path, tmp_path: Path) -> None:
+    art = EpisodeArtifacts.from_store(converted, "mustard_seed0")
+    folder = tmp_path / "mustard_seed0"
+    shutil.copytree(art.episode_dir, folder)
+    meta = json.loads((folder / "episode.json").read_text())
+    meta["extra"].pop("seed")
+    (folder / "episode.json").write_text(json.dumps(meta))
+    with pytest.raises(SourceError, match=r"episode mustard_seed0: .*episode\.json is not a "
+                                          r"synthetic episode .*missing seed"):
+        SOURCES["expert"].build(dataclasses.replace(art, episode_dir=folder))
+    meta["extra"]["seed"] = 1  # another seed: another world
+    (folder / "episode.json").write_text(json.dumps(meta))
+    with pytest.raises(SourceError, match=r"episode mustard_seed0: the rebuilt world's camera "
+                                          "trajectory differs"):
+        SOURCES["expert"].build(dataclasses.replace(art, episode_dir=folder))
 
 
 def test_full_is_the_committed_episode_bit_for_bit(converted: Path,
@@ -161,6 +238,27 @@ def test_a_missing_artifact_names_the_episode_and_the_file(converted: Path,
         build_source_stores(work, tmp_path / "x", ["human", "teleop"])
 
 
+def test_gap_intervals_are_newcombes() -> None:
+    """The benchmark's interval of a difference of two SRs: Newcombe (1998) method 10,
+    his worked examples 56/70 - 48/80 = 0.2, 95 % [0.0524, 0.3339] and 9/10 - 3/10 = 0.6,
+    [0.1705, 0.8090] (Newcombe 1998, Table II); an SR's is Wilson's."""
+    from benchmarks.downstream import gap_interval, gaps
+
+    lo, hi = gap_interval(56, 70, 48, 80)
+    assert (round(lo, 4), round(hi, 4)) == (0.0524, 0.3339)
+    lo, hi = gap_interval(9, 10, 3, 10)
+    assert (round(lo, 4), round(hi, 4)) == (0.1705, 0.8090)
+    lo, hi = gap_interval(0, 10, 0, 10)
+    assert lo < 0 < hi and abs(lo + hi) < 1e-12
+    rows = [dict(source=s, task="mustard", demos=5, successes=k, trials=20, sr=k / 20)
+            for s, k in (("full", 12), ("expert", 15), ("human", 0))]
+    got = gaps(rows)
+    assert [(g["a"], g["b"]) for g in got] == [("full", "expert"), ("full", "human"),
+                                               ("expert", "human")]
+    assert got[0]["gap"] == -0.15 and got[0]["ci95"][0] < -0.15 < got[0]["ci95"][1] < 0.2
+    assert got[2]["ci95"][0] > 0  # 15/20 vs 0/20: a gap the interval is sure of
+
+
 @pytest.fixture
 def one_thread() -> Iterator[None]:
     import torch
@@ -185,6 +283,13 @@ def test_downstream_smoke_run(converted: Path, tmp_path: Path, one_thread: None)
     r = json.loads(out.read_text())
     evaluator = importlib.util.find_spec("engine.policy.evaluate") is not None
     assert code == (0 if evaluator else EXIT_NO_EVALUATION)
+    if evaluator:  # eval.json parsed: one row per (source, task, demos), Wilson intervals
+        assert [(x["source"], x["task"], x["demos"], x["trials"]) for x in r["results"]] \
+            == [("human", "mustard", 2, 1), ("full", "mustard", 2, 1)]
+        for x in r["results"]:
+            assert x["ci95"] == [round(v, 4) for v in wilson_interval(x["successes"], 1)]
+        (g,) = r["gaps"]
+        assert (g["a"], g["b"]) == ("human", "full") and -1 <= g["ci95"][0] <= g["gap"]
     assert set(r["sr"]) == {"human", "full"} and set(r["sr"]["full"]) == {"mustard"}
     assert r["demos_per_task"] == {"mustard": 2} and r["trials"] == 1
     assert r["train_episodes"] == {"mustard": ["mustard_seed0", "mustard_seed1"]}

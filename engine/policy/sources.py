@@ -11,6 +11,10 @@ source        frames (``obs/rgb``)                        actions (``obs/proprio
 ``action``    the human video                             solved: the solve stage's ``ctrl``
 ``full``      render's robot frames                       solved (= what the commit stage stores,
                                                           bit for bit)
+``expert``    the solved controls replayed in the         solved actions; proprio = the replay's
+              synthetic robot world of the episode's      own simulated joints, object poses the
+              (task, seed, synth config), rendered by     replay's (:func:`expert_replay`)
+              the simulator: true robot observations
 ============  ==========================================  =======================================
 
 Columns, frames (sim frame: wrist x, y, z in m, roll, pitch, yaw and the fingers in rad; the
@@ -35,8 +39,12 @@ the committed attempt, the stage keys). A source store that already holds an epi
 from the same committed attempt by the same ``SOURCES_VERSION`` is left as it is.
 
 A source is a small object: ``Source(name, frames=<FramesFn>, actions=<ActionsFn>)``; a new
-one (the ``expert``: the solved controls replayed and rendered in the synthetic robot world)
-is a frames function over :class:`EpisodeArtifacts` plus one entry.
+one is a frames function and an actions function over :class:`EpisodeArtifacts` plus one
+entry. The ``expert`` source (the stand-in for real-robot teleoperation) reads the synthetic
+truth: it needs the episode's ``episode.json`` ``extra`` (``generator: engine.synth``,
+``seed``, ``synth_config``, ``seconds``) to rebuild the world the episode was made in, so it
+exists only for synthetic episodes; its replay's agreement with the solve (success, object
+trajectories) is recorded in the provenance (``training_set.agreement``).
 
     from engine.policy.sources import build_source_stores
     built = build_source_stores("work/store", "work/sources")  # {name: summary}, <name>/ stores
@@ -60,7 +68,7 @@ from engine.store.store import DatasetStore, EpisodeNotFoundError, is_url
 
 __all__ = ["SOURCES", "SOURCES_VERSION", "Actions", "EpisodeArtifacts", "Frames", "Source",
            "SourceError", "build_source_store", "build_source_stores", "converted_episodes",
-           "human_frames",
+           "ExpertReplay", "expert_actions", "expert_frames", "expert_replay", "human_frames",
            "retargeted_actions", "robot_frames", "solved_actions"]
 
 #: Bump when what a source store holds for the same converted episode changes.
@@ -178,6 +186,8 @@ class Actions:
     proprio_names: list[str]
     action_names: list[str]
     what: str
+    #: recorded under the provenance's ``training_set.agreement`` when not empty
+    agreement: dict[str, Any] = field(default_factory=dict)
 
 
 FramesFn = Callable[[EpisodeArtifacts], Frames]
@@ -304,6 +314,192 @@ def retargeted_actions(episode: EpisodeArtifacts) -> Actions:
                    f"controls), twin {TwinArtifact.NPZ} object poses")
 
 
+# ---------------------------------------------------------------------------- expert
+@dataclass
+class ExpertReplay:
+    """The solved controls of one episode replayed in its synthetic robot world.
+
+    ``frames`` uint8 [N,H,W,3] rendered by the simulator from the episode's camera (the
+    robot hand in the human's place; no removal, no blending); ``proprio`` [N,nq] the
+    replay's simulated joints and ``action`` [N,nu] the solved commands (sim frame, as
+    :func:`solved_actions`); ``object_poses`` [N,K,4,4] the replay's object bodies (world
+    frame) of ``object_names``; ``agreement`` compares the replay with the solve."""
+
+    frames: np.ndarray
+    proprio: np.ndarray
+    action: np.ndarray
+    object_poses: np.ndarray
+    object_names: list[str]
+    robot_type: str
+    proprio_names: list[str]
+    action_names: list[str]
+    agreement: dict[str, Any]
+
+
+#: one replay kept: the expert's frames and actions providers of an episode share it
+_REPLAY_CACHE: dict[tuple[str, ...], ExpertReplay] = {}
+
+
+def _synthetic_world(episode: EpisodeArtifacts) -> tuple[Any, int, Any, float | None]:
+    """(the episode, its seed, its SynthConfig, its seconds) from ``episode.json``'s
+    ``extra`` as ``engine.synth.generate.synthesize`` records it: the synthetic truth."""
+    from engine.config import SynthConfig
+    from engine.episode import EpisodeError, read_episode
+
+    where = episode.episode_dir / "episode.json"
+    try:
+        ep = read_episode(episode.episode_dir, validate=False)
+    except (EpisodeError, OSError) as e:
+        raise SourceError(f"episode {episode.episode_id}: cannot read {where}: {e}") from None
+    extra = ep.meta.extra or {}
+    missing = [k for k in ("seed", "synth_config") if k not in extra]
+    if extra.get("generator") != "engine.synth" or missing:
+        raise SourceError(
+            f"episode {episode.episode_id}: {where} is not a synthetic episode with its "
+            f"world recorded (generator {extra.get('generator')!r}, missing "
+            f"{', '.join(missing) or 'nothing'}): the expert source replays the solved "
+            "controls in the synthetic world that made the episode, and only engine.synth "
+            "episodes have one")
+    try:
+        cfg = SynthConfig(**extra["synth_config"])
+    except ValueError as e:
+        raise SourceError(f"episode {episode.episode_id}: {where}: extra.synth_config is "
+                          f"not a SynthConfig ({e})") from None
+    seconds = extra.get("seconds")
+    return ep, int(extra["seed"]), cfg, None if seconds is None else float(seconds)
+
+
+def _check_same_world(episode: EpisodeArtifacts, ep: Any, world: Any) -> None:
+    """The rebuilt world is the episode's: frame count, camera trajectory and the objects'
+    initial poses (``gt/object_poses.npz``, when written) agree."""
+    eid, where = episode.episode_id, episode.episode_dir
+    if world.n_frames != episode.frames:
+        raise SourceError(f"episode {eid}: the synthetic world rebuilt from "
+                          f"{where / 'episode.json'} has {world.n_frames} frames, the episode "
+                          f"{episode.frames} (its synth config or seconds differ)")
+    cam_err = float(np.abs(world.T_world_cam - ep.camera_poses).max())
+    if cam_err > 1e-6:
+        raise SourceError(f"episode {eid}: the rebuilt world's camera trajectory differs "
+                          f"from {where / 'camera_poses.npy'} (max {cam_err:.2e}): not the "
+                          "world the episode was made in")
+    gt = ep.gt_object_poses() or {}
+    start = world.record().object_poses
+    for name, poses in gt.items():
+        if name in start:
+            err = float(np.abs(start[name][0] - np.asarray(poses[0], float)).max())
+            if err > 1e-4:
+                raise SourceError(f"episode {eid}: the rebuilt world's {name!r} starts "
+                                  f"{err:.2e} away from gt/object_poses.npz frame 0: not "
+                                  "the world the episode was made in")
+
+
+def expert_replay(episode: EpisodeArtifacts) -> ExpertReplay:
+    """The solved controls replayed in the synthetic robot world of the episode.
+
+    Reads the synthetic truth (the stand-in for real-robot teleoperation may: a teleoperator
+    stands in the real scene): the world is :class:`engine.sim.robot_world.RobotWorld` of
+    the episode's (task, seed, synth config, seconds) from ``episode.json``, checked to be
+    the episode's (frames, camera trajectory, initial object poses). The robot starts at the
+    solved trajectory's first state (render's ``states`` frame 0) in the solve's sim frame
+    (``solve.npz`` ``T_sim_world``), and executes ``action[t]`` (the solved commands as
+    commit stores them, the last held past an early termination) from frame t to t + 1 for
+    t < N - 1: N frames, each rendered from the episode's camera at that frame.
+
+    ``agreement``: the solve's and the replay's task success, and the replay's object
+    positions against render's simulated ones (world frame, m) over the solve's valid
+    frames; the solve ran in the twin's scene (estimated objects), the replay in the true
+    one, so they agree only as well as the twin. One replay is cached (the frames and the
+    actions providers share it)."""
+    from engine.pipeline.visual import solved_columns
+    from engine.robots import get_robot
+    from engine.sim.robot_world import RobotWorld, RobotWorldError
+    from engine.visual.robot import finite_steps
+
+    sd, rd = episode.stage_dir("solve"), episode.stage_dir("render")
+    key = (episode.store, episode.episode_id, episode.attempt, str(episode.episode_dir),
+           str(sd), str(rd))
+    if key in _REPLAY_CACHE:
+        return _REPLAY_CACHE[key]
+    ep, seed, cfg, seconds = _synthetic_world(episode)
+    sol = _artifact(lambda: SolveArtifact.read(sd), episode)
+    ren = _artifact(lambda: RenderArtifact.read(rd, frames=False), episode)
+    N = episode.frames
+    if len(ren.states) != N:
+        raise SourceError(f"episode {episode.episode_id}: {rd / RenderArtifact.STATES} has "
+                          f"{len(ren.states)} states, the episode {N} frames")
+    proprio_solved, action = solved_columns(sol, ren, N)
+    robot, side = get_robot(sol.robot), _side(episode, sol.summary)
+    try:
+        world = RobotWorld(episode.task, seed, cfg, robot, side=side,
+                           T_sim_world=sol.T_sim_world,
+                           start_q=proprio_solved[0].astype(np.float64), seconds=seconds)
+    except (RobotWorldError, ValueError, KeyError) as e:
+        raise SourceError(f"episode {episode.episode_id}: cannot rebuild its synthetic robot "
+                          f"world ({episode.task}, seed {seed}): {e}") from None
+    try:
+        _check_same_world(episode, ep, world)
+        try:
+            r = world.replay(action[:-1].astype(np.float64), render=True)
+        except RobotWorldError as e:
+            raise SourceError(f"episode {episode.episode_id}: replaying "
+                              f"{sd / SolveArtifact.NPZ} in its synthetic world: {e}") from None
+    finally:
+        world.close()
+    assert r.frames is not None
+    names = list(world.object_names)
+    poses = np.stack([r.record.object_poses[n] for n in names], axis=1)
+    n_valid = min(finite_steps(sol.ctrl) + 1, N)
+    errors: dict[str, dict[str, float]] = {}
+    for k, name in enumerate(ren.object_names):
+        if name in r.record.object_poses:
+            d = np.linalg.norm(r.record.object_poses[name][:n_valid, :3, 3]
+                               - ren.T_world_obj[:n_valid, k, :3, 3], axis=1)
+            errors[name] = {"median": round(float(np.median(d)), 5),
+                            "max": round(float(d.max()), 5),
+                            "final": round(float(d[-1]), 5)}
+    solve_success = bool(sol.summary.get("success"))
+    replay_success = bool(r.success["success"])
+    agreement = {
+        "solve_success": solve_success, "replay_success": replay_success,
+        "success_agrees": solve_success == replay_success,
+        "replay_criteria": {str(k): (bool(v) if isinstance(v, (bool, np.bool_)) else
+                                     round(float(v), 5))
+                            for k, v in (r.success.get("criteria") or {}).items()},
+        "frames_compared": int(n_valid),
+        "task_object": world.setup.task_object,
+        "object_position_error_m": errors,
+        "proprio_wrist_gap_m_median": round(float(np.median(np.linalg.norm(
+            r.proprio[:n_valid, :3] - proprio_solved[:n_valid, :3], axis=1))), 5),
+        "world": {"task": episode.task, "seed": seed, "seconds": seconds,
+                  "width": cfg.width, "height": cfg.height},
+    }
+    out = ExpertReplay(r.frames, r.proprio.astype(np.float32), action, poses, names,
+                       robot.robot_type, robot.proprio_names(side), robot.action_names(side),
+                       agreement)
+    _REPLAY_CACHE.clear()
+    _REPLAY_CACHE[key] = out
+    return out
+
+
+def expert_frames(episode: EpisodeArtifacts) -> Frames:
+    """The expert replay's frames (:func:`expert_replay`), rendered by the simulator."""
+    r = expert_replay(episode)
+    return Frames(_check_frames(episode, r.frames, episode.episode_dir), None,
+                  "the solved controls replayed in the synthetic robot world "
+                  f"({r.agreement['world']['task']}, seed {r.agreement['world']['seed']}), "
+                  "rendered by the simulator (true robot observations)")
+
+
+def expert_actions(episode: EpisodeArtifacts) -> Actions:
+    """The solved actions with the expert replay's own proprio and object poses."""
+    r = expert_replay(episode)
+    return Actions(r.proprio, r.action, r.object_poses, r.object_names, r.robot_type,
+                   r.proprio_names, r.action_names,
+                   f"solve {SolveArtifact.NPZ} ctrl as commit stores it; proprio and object "
+                   "poses from its replay in the synthetic robot world",
+                   agreement=dict(r.agreement))
+
+
 # ---------------------------------------------------------------------------- sources
 @dataclass(frozen=True)
 class Source:
@@ -318,7 +514,8 @@ class Source:
         """The keyword arguments of :meth:`DatasetStore.write_episode` for ``episode``."""
         fr, ac = self.frames(episode), self.actions(episode)
         provenance = {
-            "training_set": {"name": self.name, "frames": fr.what, "actions": ac.what},
+            "training_set": {"name": self.name, "frames": fr.what, "actions": ac.what,
+                             **({"agreement": ac.agreement} if ac.agreement else {})},
             "sources_version": SOURCES_VERSION,
             "from": {"store": episode.store, "episode": episode.episode_id,
                      "attempt": episode.attempt, "episode_folder": str(episode.episode_dir)},
@@ -334,8 +531,7 @@ class Source:
                     action_names=ac.action_names)
 
 
-#: The ablation's training sets (module docstring); ``expert`` joins once the synthetic
-#: robot world can replay and render the solved controls.
+#: The ablation's training sets (module docstring).
 SOURCES: dict[str, Source] = {s.name: s for s in (
     Source("human", human_frames, retargeted_actions,
            "retargeted (Replay) actions + the human video"),
@@ -344,6 +540,9 @@ SOURCES: dict[str, Source] = {s.name: s for s in (
     Source("action", human_frames, solved_actions, "solved actions + the human video"),
     Source("full", robot_frames, solved_actions,
            "solved actions + the robot frames (EgoEngine; what convert commits)"),
+    Source("expert", expert_frames, expert_actions,
+           "the solved controls replayed in the synthetic robot world and rendered by the "
+           "simulator (the real-robot teleoperation stand-in)"),
 )}
 
 
