@@ -8,6 +8,9 @@ deployments of prefect.yaml and a process worker.
    page: only that episode's stages run again (the good one's artifacts are untouched).
 3. Start a train run from the ``train`` deployment's form (``TrainParams``) on a small
    store, wait for it to complete, find the model folder it was asked to write.
+4. Start an evaluate run from the ``evaluate`` deployment's form (``EvaluateParams``) on a
+   tiny XHand model folder (one short trial of mustard at the test image size), wait for it
+   to complete, find its ``eval.json`` and grid video.
 
 Needs ``chromium`` (``make test`` installs Debian's package when root) and the
 ``playwright`` Python package (test extra); without chromium the module is skipped.
@@ -224,3 +227,83 @@ def test_train_from_the_ui_form(deployed, page) -> None:
     assert record["steps"] == 3 and record["episodes"] == ["m0", "m1"]
     assert load_policy(model).stats.action.names == [f"a{i}" for i in range(4)]
     print(f"train from the UI form: {time.monotonic() - t0:.1f} s from the form to the model")
+
+
+def _select(pg, label: str, option: str) -> None:
+    """Pick ``option`` in the form's select (a Literal field) whose label is ``label``,
+    with the keyboard as a user can: focus, ArrowDown opens the options, the arrows move
+    the highlight, Enter picks it (a mouse click on an option does not register under
+    headless chromium here)."""
+    prop = _prop(pg, label)
+    control = prop.locator(".p-select-button__control").first
+    control.focus()
+    highlighted = pg.locator(".p-select-option--highlighted")
+    control.press("ArrowDown")  # opens the options (highlighting the second one)
+    pg.locator(".p-select-option").first.wait_for()
+    for key in ["ArrowUp"] * 8 + ["ArrowDown"] * 8:  # up to the first, then down
+        if highlighted.count() and highlighted.first.inner_text().strip() == option:
+            pg.keyboard.press("Enter")
+            break
+        control.press(key)
+        pg.wait_for_timeout(300)
+    value = prop.locator(".p-select-button__value")
+    deadline = time.monotonic() + 10
+    while value.inner_text().strip() != option and time.monotonic() < deadline:
+        pg.wait_for_timeout(200)  # the form shows the pick a moment later
+    assert value.inner_text().strip() == option, \
+        f"{label}: picked {value.inner_text()!r}, not {option!r}"
+
+
+def _tiny_xhand_model(folder: Path) -> Path:
+    """A tiny untrained policy folder with the XHand's (right hand) columns: what the
+    evaluate form needs is a loadable model of a registered robot (save_policy)."""
+    from engine.policy import FlowMatchingPolicy, PolicyConfig, save_policy
+    from engine.policy.normalize import FeatureStats, NormStats
+    from engine.robots import XHAND
+    from tests.test_train import TINY
+
+    def feat(names: list[str]) -> FeatureStats:
+        n = len(names)
+        return FeatureStats(names, [0.0] * n, [1.0] * n, [-1.0] * n, [1.0] * n)
+
+    stats = NormStats(XHAND.robot_type, feat(XHAND.proprio_names("right")),
+                      feat(XHAND.action_names("right")), 10, ["e0"])
+    save_policy(FlowMatchingPolicy(PolicyConfig(**TINY), stats), folder)
+    return folder
+
+
+def test_evaluate_from_the_ui_form(deployed, page) -> None:
+    ui, api, tmp, _ = deployed
+    dep_id = next(d["id"] for d in _api(api, "/deployments/filter")
+                  if d["name"] == "evaluate")
+    model, out = _tiny_xhand_model(tmp / "model_eval"), tmp / "eval_ui"
+    t0 = time.monotonic()
+    known = set(_runs(api, dep_id))
+    page.goto(f"{ui}/deployments/deployment/{dep_id}/run")
+    page.get_by_text("Model", exact=True).wait_for()
+    _dismiss_popups(page)
+    _fill(page, "Model", str(model))
+    _select(page, "Task", "mustard")
+    _fill(page, "Trials", "1")
+    _prop(page, "Out").get_by_role("button", name="str").click()  # str | None: pick str
+    _fill(page, "Out", str(out))
+    _prop(page, "Max Steps").get_by_role("button", name="int").click()
+    _fill(page, "Max Steps", "6")
+    _fill_list(page, "Overrides", ["synth.width=96", "synth.height=72"])
+    run_id = _submit(page, api, dep_id, known)
+    fr = _wait_state(api, run_id, {"COMPLETED", "FAILED", "CRASHED"}, 300)
+    assert fr["state_type"] == "COMPLETED", fr["state"]
+    params = fr["parameters"]["params"]
+    assert (params["model"], params["task"], params["trials"], params["out"]) == \
+        (str(model), "mustard", 1, str(out))
+    page.goto(f"{ui}/runs/flow-run/{run_id}")
+    page.get_by_text("Completed").first.wait_for()
+    record = json.loads((out / "eval.json").read_text())  # the evaluation is there
+    assert record["format"] == "egoengine-eval" and record["task"] == "mustard"
+    assert record["seeds"] == [2000] and record["sr"]["mustard"]["trials"] == 1
+    (trial,) = record["trials"]
+    assert trial["steps"] == 6 and trial["frames"] == 7 and trial["error"] is None
+    assert record["config"]["synth"]["width"] == 96
+    assert (out / "grid.mp4").is_file() and (out / "contact_sheet.png").is_file()
+    print(f"evaluate from the UI form: {time.monotonic() - t0:.1f} s from the form to "
+          "eval.json")
