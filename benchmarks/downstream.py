@@ -33,10 +33,12 @@ sources on the same (task, demos), ``sr_a - sr_b``, gets Newcombe's hybrid score
     python benchmarks/downstream.py --root benchmarks/.downstream --tasks mustard,drawer \
         --demos 5 10 20 --steps 3000 --trials 20 --device auto --jobs 8 \
         --plots docs/images/downstream --json benchmarks/results/downstream.json
-    # a smoke run (Replay, tiny policy, --workers 0; docs/benchmarks.md has its times):
-    python benchmarks/downstream.py --root /tmp/ds --tasks mustard --demos 1 2 --steps 200 \
-        --trials 3 --tiny --width 96 --height 72 --seconds 5.7 --mode replay --workers 0 \
-        --json /tmp/ds/downstream.json
+    # the smoke run (Replay, tiny policy, one thread; 16 min on the shared 2-core box,
+    # docs/benchmarks.md "Downstream ablation"):
+    python benchmarks/downstream.py --root /tmp/ds_smoke --tasks mustard --demos 1 3 \
+        --steps 200 --trials 3 --tiny --width 96 --height 72 --seconds 5.7 --mode replay \
+        --workers 0 --device cpu --threads 1 --plots docs/images/downstream_smoke \
+        --json benchmarks/results/downstream_smoke.json
 
 Policy config: ``--policy-config`` (YAML) and ``--policy key=value`` overrides; ``--tiny``
 is the test-size policy (32x32 frames, one-layer transformers). Convert config:
@@ -402,6 +404,12 @@ def episode_synth(store: Path, episode_id: str, fallback: Any) -> Any:
     return SynthConfig(**extra["synth_config"]) if "synth_config" in extra else fallback
 
 
+def _torch_threads() -> int:
+    import torch
+
+    return int(torch.get_num_threads())
+
+
 def _seed_order(episode_id: str) -> tuple[str, int, str]:
     """Sort key of episode ids ``<task>_seed<S>``: by task, then the seed as a number."""
     head, _, tail = episode_id.rpartition("_seed")
@@ -554,7 +562,8 @@ def run(a: argparse.Namespace) -> tuple[dict[str, Any], int]:
     if curve_sources:
         curve = {s: {tk: {str(r["demos"]): {k: r[k] for k in ("sr", "successes", "trials",
                                                                "ci95")}
-                          for r in results if r["source"] == s and r["task"] == tk}
+                          for r in sorted(results, key=lambda r: r["demos"])
+                          if r["source"] == s and r["task"] == tk}
                      for tk in curve_tasks} for s in curve_sources}
     record = {
         "sr": sr, "trials": a.trials, "demos": demos,
@@ -577,6 +586,7 @@ def run(a: argparse.Namespace) -> tuple[dict[str, Any], int]:
         "sources": built, "converted": converted, "runs": runs, "evaluation": why,
         "meta": {"host": platform.node(), "python": platform.python_version(),
                  "cpu_count": os.cpu_count(), "argv": sys.argv[1:],
+                 "torch_threads": _torch_threads(),
                  "started": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                           time.gmtime(time.time() - (time.perf_counter() - t0))),
                  "wall_s": round(time.perf_counter() - t0, 1), "timings": timings},
@@ -636,10 +646,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--checkpoint-every", type=int, default=500)
     ap.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     ap.add_argument("--workers", type=int, default=2, help="DataLoader workers")
+    ap.add_argument("--threads", type=int, default=None, help="torch intra-op threads "
+                    "(default: torch's; 1 on a shared, loaded CPU, where OpenMP threads "
+                    "spin against each other)")
     ap.add_argument("--trials", type=int, default=20, help="evaluation trials per task")
     ap.add_argument("--eval-seed-start", type=int, default=2000)
     ap.add_argument("--json", required=True)
     a = ap.parse_args(argv)
+    if a.threads:
+        import torch
+
+        torch.set_num_threads(a.threads)
     record, code = run(a)
     out = Path(a.json)
     out.parent.mkdir(parents=True, exist_ok=True)
