@@ -2,7 +2,8 @@
 
 One module per command group, each with ``register(sub)`` adding its subcommands:
 ``episode`` (synth, validate), ``stages`` (twin, retarget, solve, render), ``report``,
-``config`` (config show), ``store`` (store info, store gc). Command groups that live outside
+``config`` (config show), ``store`` (store info, store gc), ``export`` (export lerobot,
+export diffusion-policy). Command groups that live outside
 the engine plug in the same way through the entry-point group ``egoengine.commands``: the
 package registers ``convert = "flows.cli:register"``, ``train =
 "flows.cli:register_train"`` and ``evaluate = "flows.cli:register_evaluate"`` (the Prefect
@@ -128,13 +129,13 @@ def _unavailable(sub: SubParsers, name: str, value: str, why: str) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``egoengine``: the engine's command groups, then the plug-ins."""
-    from engine.cli import config, episode, report, stages, store
+    from engine.cli import config, episode, export, report, stages, store
 
     parser = _Parser(prog="egoengine", description="EgoEngine: egocentric human videos -> "
                      "robot demonstrations.")
     parser.add_argument("--version", action="version", version=f"egoengine {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for group in (episode, stages, report, config, store):
+    for group in (episode, stages, report, config, store, export):
         group.register(sub)
     for name, value, register, why in _plugins():
         if register is None:
