@@ -7,7 +7,8 @@
 
 Both take the store (a :class:`~engine.store.DatasetStore` or its path) and optional episode
 ids, write into a hidden partial folder and rename it to the output when done
-(:mod:`engine.export.common`). Layouts: docs/formats.md ("Exports"). pyarrow / PyAV / zarr
+(:mod:`engine.export.common`). :func:`plan_export` gives an export's cache key
+(:mod:`engine.export.plan`). Layouts: docs/formats.md ("Exports"). pyarrow / PyAV / zarr
 load on first use.
 """
 
@@ -17,15 +18,14 @@ from importlib import import_module
 from typing import Any
 
 from .common import EXPORT_VERSION, ExportError, check_out, select_episodes
+from .plan import FORMATS, ExportPlan, output_matches, plan_export, read_export_record, run_export
 
 _LAZY = {"export_lerobot": "lerobot", "export_diffusion_policy": "diffusion_policy",
          "VideoOptions": "video"}
 
-#: The export formats by CLI / flow name.
-FORMATS = ("lerobot", "diffusion-policy")
-
-__all__ = ["EXPORT_VERSION", "FORMATS", "ExportError", "check_out", "select_episodes",
-           *_LAZY]
+__all__ = ["EXPORT_VERSION", "FORMATS", "ExportError", "ExportPlan", "check_out",
+           "output_matches", "plan_export", "read_export_record", "run_export",
+           "select_episodes", *_LAZY]
 
 
 def __getattr__(name: str) -> Any:
