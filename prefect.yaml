@@ -8,6 +8,8 @@
 #   `prefect deployment run train/train --param params='{"store": ..., "out": ..., "steps": 1000}'`.
 # Evaluation: Deployments -> evaluate/evaluate, or
 #   `prefect deployment run evaluate/evaluate --param params='{"model": ..., "task": "mustard", "trials": 10}'`.
+# Export: Deployments -> export/export, or
+#   `prefect deployment run export/export --param params='{"store": ..., "format": "lerobot", "out": ...}'`.
 name: egoengine
 prefect-version: 3.9.4
 
@@ -61,6 +63,18 @@ deployments:
       CUDA when the worker has it.
     entrypoint: flows/evaluate.py:evaluate
     tags: [egoengine, evaluate]
+    work_pool:
+      name: egoengine-process
+      work_queue_name: default
+    parameters: {}
+  - name: export
+    description: >-
+      Export episodes of a dataset store as a LeRobot dataset v3.0 folder (parquet + H.264
+      MP4 + meta) or a Diffusion Policy ReplayBuffer zarr (format 2); cached by the selected
+      episodes' content, the format and its options and the export code version (a re-run
+      writes nothing while the output is still the same export).
+    entrypoint: flows/export.py:export
+    tags: [egoengine, export]
     work_pool:
       name: egoengine-process
       work_queue_name: default

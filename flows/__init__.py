@@ -1,7 +1,8 @@
 """Prefect flows: short, and read like the pipeline diagram. ``convert`` turns episode
 folders into robot demonstrations (see flows/convert.py for the DAG and what is wired);
 ``flows.train`` trains a policy on a store's episodes and ``flows.evaluate`` evaluates one
-closed loop in the synthetic world (import them from there).
+closed loop in the synthetic world; ``flows.export`` exports a store as LeRobot v3 or
+Diffusion Policy (import them from there).
 
 ``flows.cli`` adds ``egoengine convert``, ``egoengine train`` and ``egoengine evaluate`` to
 the command line. The flow's names below load on
