@@ -51,6 +51,10 @@ class ExportParams(BaseModel):
                                 "name (default egoengine/<store folder name>)")
     crf: int = Field(default=18, ge=0, le=51, description="LeRobot only: H.264 quality, "
                      "0 lossless .. 51")
+    preset: Literal["ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow",
+                    "slower", "veryslow"] = Field(
+        default="ultrafast", description="LeRobot only: x264 speed preset (slower: smaller "
+        "files)")
     overwrite: bool = Field(default=False, description="replace a non-empty out (only once "
                             "the new export is complete)")
     work: str | None = Field(default=None, description="folder for Prefect's result records "
@@ -108,7 +112,7 @@ def export(params: ExportParams) -> dict[str, Any] | State[Any]:
         Path(params.store).resolve())
     work = Path(params.work).resolve() if params.work else Path(store)
     plan = plan_export(store, params.format, params.out, params.episodes or None,
-                       repo_id=params.repo_id, crf=params.crf)  # bad inputs fail here
+                       repo_id=params.repo_id, crf=params.crf, preset=params.preset)  # bad inputs fail here
     get_run_logger().info("exporting %d episodes (%d frames) of %s as %s, key %s",
                           len(plan.episodes), plan.frames, store, plan.format, plan.key[:12])
     run = export_task.with_options(result_storage=work / RESULTS_DIR, retries=params.retries)

@@ -25,6 +25,9 @@ def register(sub: SubParsers) -> None:
                    "(default: egoengine/<store folder name>)")
     p.add_argument("--crf", type=int, default=18, metavar="N",
                    help="H.264 quality, 0 (lossless) .. 51 (default 18)")
+    p.add_argument("--preset", default="ultrafast", metavar="NAME",
+                   help="x264 speed preset, ultrafast (default) .. veryslow: slower "
+                   "presets give smaller files")
     p.set_defaults(func=cmd_export)
     p = export_sub.add_parser(
         "diffusion-policy", help="a Diffusion Policy ReplayBuffer (zarr format 2)",
@@ -62,11 +65,13 @@ def cmd_export(args: argparse.Namespace) -> int:
     summary: dict[str, Any]
     try:
         if args.export_command == "lerobot":
-            if not 0 <= args.crf <= 51:
-                raise ExportError(f"--crf must be 0..51, got {args.crf}")
+            try:
+                video = VideoOptions(crf=args.crf, preset=args.preset)
+            except ValueError as e:
+                raise ExportError(f"--{e}") from None
             summary = export_lerobot(args.store, args.out, repo_id=args.repo_id,
                                      episodes=args.episodes, overwrite=args.overwrite,
-                                     video=VideoOptions(crf=args.crf), progress=progress)
+                                     video=video, progress=progress)
         else:
             summary = export_diffusion_policy(args.store, args.out, episodes=args.episodes,
                                               overwrite=args.overwrite, progress=progress)

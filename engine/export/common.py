@@ -13,20 +13,22 @@ partial folder is removed and ``out`` is as it was.
 from __future__ import annotations
 
 import os
+import queue
 import shutil
+import threading
 import uuid
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 from engine.errors import EgoEngineError
 
-__all__ = ["EXPORT_VERSION", "ExportError", "Moments", "ProgressFn", "Selection",
-           "check_out", "select_episodes", "staged_output"]
+__all__ = ["EXPORT_VERSION", "ExportError", "ImageStats", "Moments", "ProgressFn", "Selection",
+           "check_out", "prefetch", "select_episodes", "staged_output"]
 
 #: Bumped by hand whenever an exporter's output changes for the same inputs (part of the
 #: export flow's cache key).
@@ -34,6 +36,9 @@ EXPORT_VERSION = "1"
 
 #: ``progress(done, total, stage)``: the CLI's :class:`engine.cli.Progress` fits.
 ProgressFn = Callable[[int, int, str], None]
+
+
+T = TypeVar("T")
 
 
 class ExportError(EgoEngineError, ValueError):
@@ -135,12 +140,9 @@ def select_episodes(store: Any, episodes: Sequence[str] | None = None) -> Select
 
 
 class Moments:
-    """Running per-component min / max / mean / std / count over rows (float64 sums).
-    ``add(x)`` takes ``x`` of shape [n, *shape]; reduced over axis 0 (and ``reduce_axes``
-    of each row, for images: the pixel axes)."""
+    """Running per-column min / max / mean / std / count of rows [n, D] (float64 sums)."""
 
-    def __init__(self, reduce_axes: tuple[int, ...] = ()) -> None:
-        self.reduce_axes = reduce_axes
+    def __init__(self) -> None:
         self.count = 0
         self.sum: np.ndarray | None = None
         self.sumsq: np.ndarray | None = None
@@ -148,17 +150,15 @@ class Moments:
         self.max: np.ndarray | None = None
 
     def add(self, x: np.ndarray) -> None:
+        """Add rows ``x`` [n, D]."""
         a = np.asarray(x, dtype=np.float64)
-        axes = (0, *(ax + 1 for ax in self.reduce_axes))
-        n = int(np.prod([a.shape[ax] for ax in axes]))
-        s, sq = a.sum(axis=axes), np.square(a).sum(axis=axes)
-        lo, hi = a.min(axis=axes), a.max(axis=axes)
+        s, sq, lo, hi = a.sum(axis=0), np.square(a).sum(axis=0), a.min(axis=0), a.max(axis=0)
         if self.sum is None:
             self.sum, self.sumsq, self.min, self.max = s, sq, lo, hi
         else:
             self.sum, self.sumsq = self.sum + s, self.sumsq + sq
             self.min, self.max = np.minimum(self.min, lo), np.maximum(self.max, hi)
-        self.count += n
+        self.count += int(a.shape[0])
 
     def merge(self, other: Moments) -> None:
         """Add ``other``'s rows to these."""
@@ -172,21 +172,99 @@ class Moments:
         self.sum, self.sumsq = self.sum + other.sum, self.sumsq + other.sumsq
         self.min, self.max = np.minimum(self.min, other.min), np.maximum(self.max, other.max)
 
-    def stats(self, shape: tuple[int, ...] | None = None, count: int | None = None
-              ) -> dict[str, list[Any]]:
-        """``{"min", "max", "mean", "std", "count"}`` as nested lists (``shape``: reshape
-        each, e.g. (3, 1, 1) for an image's channels; ``count``: the count to report)."""
-        if self.sum is None:
+    def stats(self) -> dict[str, list[Any]]:
+        """``{"min", "max", "mean", "std", "count"}`` as lists ([D] each, count [1])."""
+        if self.sum is None or self.sumsq is None or self.min is None or self.max is None:
             raise ValueError("no rows added")
         mean = self.sum / self.count
         std = np.sqrt(np.maximum(self.sumsq / self.count - np.square(mean), 0.0))
+        return {"min": self.min.tolist(), "max": self.max.tolist(), "mean": mean.tolist(),
+                "std": std.tolist(), "count": [int(self.count)]}
+
+
+class ImageStats:
+    """Exact per-channel statistics of uint8 RGB frames, from 256-bin histograms (OpenCV's
+    ``calcHist``: one pass, no float copy of the frames). Values are reported divided by
+    255 (LeRobot's image statistics are of pixels in [0, 1]), shaped [3, 1, 1]; ``count``
+    is the number of frames."""
+
+    def __init__(self) -> None:
+        self.hist = np.zeros((3, 256), dtype=np.float64)
+        self.frames = 0
+
+    def add(self, block: np.ndarray) -> None:
+        """Add frames [n, H, W, 3] uint8."""
+        import cv2
+
+        n, h, w = block.shape[:3]
+        image = np.ascontiguousarray(block).reshape(n * h, w, 3)
+        for c in range(3):
+            self.hist[c] += cv2.calcHist([image], [c], None, [256], [0, 256]).reshape(256)
+        self.frames += int(n)
+
+    def merge(self, other: ImageStats) -> None:
+        self.hist += other.hist
+        self.frames += other.frames
+
+    def stats(self) -> dict[str, list[Any]]:
+        """``{"min", "max", "mean", "std", "count"}`` (pixel values / 255, [3,1,1])."""
+        if self.frames == 0:
+            raise ValueError("no frames added")
+        values = np.arange(256, dtype=np.float64) / 255.0
+        total = self.hist.sum(axis=1)
+        mean = self.hist @ values / total
+        var = self.hist @ np.square(values) / total - np.square(mean)
+        present = self.hist > 0
+        lo = np.array([values[np.flatnonzero(p)[0]] for p in present])
+        hi = np.array([values[np.flatnonzero(p)[-1]] for p in present])
 
         def out(v: np.ndarray) -> list[Any]:
-            v = np.asarray(v, dtype=np.float64)
-            return (v.reshape(shape) if shape is not None else v.reshape(-1)).tolist()
+            return np.asarray(v, dtype=np.float64).reshape(3, 1, 1).tolist()
 
-        return {"min": out(self.min), "max": out(self.max), "mean": out(mean),
-                "std": out(std), "count": [int(self.count if count is None else count)]}
+        return {"min": out(lo), "max": out(hi), "mean": out(mean),
+                "std": out(np.sqrt(np.maximum(var, 0.0))), "count": [self.frames]}
+
+
+def prefetch(items: Iterable[T], depth: int = 2) -> Iterator[T]:
+    """Iterate ``items`` produced by a background thread, at most ``depth`` ahead: reading
+    the store (zarr decompression) overlaps with the encoder's work. An exception in the
+    producer is raised here; leaving the loop early stops the producer."""
+    q: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def produce() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        q.put(("item", item), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(("done", None))
+        except BaseException as e:  # noqa: BLE001 - handed to the consumer
+            q.put(("error", e))
+
+    thread = threading.Thread(target=produce, name="export-prefetch", daemon=True)
+    thread.start()
+    try:
+        while True:
+            kind, value = q.get()
+            if kind == "done":
+                return
+            if kind == "error":
+                raise value
+            yield value
+    finally:
+        stop.set()
+        while thread.is_alive():  # unblock a producer waiting on a full queue
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                pass
+            thread.join(timeout=0.05)
 
 
 def check_out(out: str | os.PathLike[str], *, overwrite: bool = False) -> Path:

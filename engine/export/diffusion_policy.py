@@ -14,7 +14,9 @@ docs/formats.md "Diffusion Policy export")::
      object_names, fps, robot_type, episode_ids, tasks, store, export_version)
 
 Arrays concatenate the episodes in export order (sorted ids unless chosen). Compression:
-Blosc(zstd) as Diffusion Policy's own real-robot buffers; image chunks hold whole frames.
+Blosc (numcodecs, which every zarr 2 reader has): lz4 for the images (compresses about as
+fast as the store decompresses; zstd took 3-4x longer to write), zstd for the small arrays;
+image chunks hold whole frames, about 1 MiB each.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .common import EXPORT_VERSION, ProgressFn, select_episodes, staged_output
+from .common import EXPORT_VERSION, ProgressFn, prefetch, select_episodes, staged_output
 
 __all__ = ["KEYS", "export_diffusion_policy"]
 
@@ -42,6 +44,7 @@ KEYS = {
                     "their objects",
 }
 _IMG_CHUNK_BYTES = 1 << 20  # about this much raw image per chunk
+_IMG_SPAN_BYTES = 16 << 20  # about this much read and written at once
 
 
 def export_diffusion_policy(store: Any, out_zarr: str | os.PathLike[str],
@@ -60,7 +63,7 @@ def export_diffusion_policy(store: Any, out_zarr: str | os.PathLike[str],
     total = sel.total_frames
     h, w = sel.height, sel.width
     frames_per_chunk = max(1, min(total, _IMG_CHUNK_BYTES // (h * w * 3)))
-    image_codec = numcodecs.Blosc(cname="zstd", clevel=3, shuffle=numcodecs.Blosc.NOSHUFFLE)
+    image_codec = numcodecs.Blosc(cname="lz4", clevel=5, shuffle=numcodecs.Blosc.NOSHUFFLE)
     codec = numcodecs.Blosc(cname="zstd", clevel=3, shuffle=numcodecs.Blosc.SHUFFLE)
     with staged_output(out_zarr, overwrite=overwrite) as tmp:
         root = zarr.open_group(str(tmp), mode="w", zarr_format=2)
@@ -81,31 +84,31 @@ def export_diffusion_policy(store: Any, out_zarr: str | os.PathLike[str],
                   for name, (shape, dtype, chunks, comp) in specs.items()}
         ends = np.cumsum(np.asarray(sel.frames, dtype=np.int64))
         offset = 0
-        # images are written in chunk-aligned spans, so no chunk is read back and rewritten
-        pending: list[np.ndarray] = []
-        pending_start = 0
         for r in readers:
             n = r.frames
             arrays["state"][offset:offset + n] = np.asarray(r.proprio[...], dtype=np.float32)
             arrays["action"][offset:offset + n] = np.asarray(r.action[...], dtype=np.float32)
             if "object_poses" in arrays:
                 arrays["object_poses"][offset:offset + n] = np.asarray(r.object_poses[...])
-            for start in range(0, n, frames_per_chunk):
-                pending.append(np.asarray(r.rgb[start:start + frames_per_chunk]))
-                buffered = sum(len(p) for p in pending)
-                if buffered >= frames_per_chunk:
-                    block = np.concatenate(pending)
-                    cut = (buffered // frames_per_chunk) * frames_per_chunk
-                    arrays["img"][pending_start:pending_start + cut] = block[:cut]
-                    pending_start += cut
-                    pending = [block[cut:]] if cut < buffered else []
-                if progress is not None:
-                    progress(offset + min(n, start + frames_per_chunk), total,
-                             "diffusion-policy")
             offset += n
-        if pending:
-            block = np.concatenate(pending)
-            arrays["img"][pending_start:pending_start + len(block)] = block
+        # images: read ahead in a background thread, written in chunk-aligned spans of
+        # several chunks (zarr writes a span's chunks concurrently; no chunk is rewritten)
+        span = frames_per_chunk * max(1, _IMG_SPAN_BYTES // (frames_per_chunk * h * w * 3))
+        blocks = prefetch(np.asarray(r.rgb[start:start + span])
+                          for r in readers for start in range(0, r.frames, span))
+        pending: list[np.ndarray] = []
+        written = 0
+        for block in blocks:
+            pending.append(block)
+            buffered = sum(len(p) for p in pending)
+            cut = (buffered // span) * span if written + buffered < total else buffered
+            if cut:
+                joined = np.concatenate(pending) if len(pending) > 1 else pending[0]
+                arrays["img"][written:written + cut] = joined[:cut]
+                written += cut
+                pending = [joined[cut:]] if cut < buffered else []
+                if progress is not None:
+                    progress(written, total, "diffusion-policy")
         meta.create_array("episode_ends", shape=ends.shape, dtype=np.int64,
                           chunks=ends.shape, compressors=None, fill_value=0)[...] = ends
         root.attrs["egoengine"] = {

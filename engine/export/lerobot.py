@@ -41,8 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from .common import (EXPORT_VERSION, ExportError, Moments, ProgressFn, Selection,
-                     select_episodes, staged_output)
+from .common import (EXPORT_VERSION, ExportError, ImageStats, Moments, ProgressFn,
+                     Selection, prefetch, select_episodes, staged_output)
 from .video import H264Writer, VideoOptions, even_size
 
 __all__ = ["CAMERA_KEY", "CODEBASE_VERSION", "export_lerobot"]
@@ -142,8 +142,10 @@ def export_lerobot(store: Any, out: str | os.PathLike[str], repo_id: str | None 
                                                 ("observation.state", "action", *_SCALARS)}
         episode_rows: list[dict[str, Any]] = []
         global_stats = {k: Moments() for k in columns}
-        global_image = Moments(reduce_axes=(0, 1))
+        global_image = ImageStats()
         offset = 0
+        blocks = prefetch((np.asarray(r.rgb[start:start + _BLOCK_FRAMES])
+                           for r in readers for start in range(0, r.frames, _BLOCK_FRAMES)))
         with H264Writer(tmp / video_rel, sel.fps, sel.height, sel.width, video) as vw:
             for ep_index, r in enumerate(readers):
                 n = r.frames
@@ -158,11 +160,11 @@ def export_lerobot(store: Any, out: str | os.PathLike[str], repo_id: str | None 
                     "index": np.arange(offset, offset + n, dtype=np.int64),
                     "task_index": np.full(n, tasks.index(r.task), dtype=np.int64),
                 }
-                image = Moments(reduce_axes=(0, 1))
+                image = ImageStats()
                 for start in range(0, n, _BLOCK_FRAMES):
-                    block = np.asarray(r.rgb[start:start + _BLOCK_FRAMES])
+                    block = next(blocks)  # frames start .. start + len(block) of r
                     vw.write(block)
-                    image.add(block.astype(np.float32) / 255.0)
+                    image.add(block)
                     if progress is not None:
                         progress(offset + min(n, start + _BLOCK_FRAMES), total, "lerobot")
                 row: dict[str, Any] = {
@@ -182,7 +184,7 @@ def export_lerobot(store: Any, out: str | os.PathLike[str], repo_id: str | None 
                     global_stats[key].merge(m)
                     for stat, v in m.stats().items():
                         row[f"stats/{key}/{stat}"] = v
-                for stat, v in image.stats(shape=(3, 1, 1), count=n).items():
+                for stat, v in image.stats().items():
                     row[f"stats/{CAMERA_KEY}/{stat}"] = v
                 global_image.merge(image)
                 row["egoengine/episode_id"] = r.id
@@ -208,7 +210,7 @@ def export_lerobot(store: Any, out: str | os.PathLike[str], repo_id: str | None 
                                 ).replace_schema_metadata(_pandas_index_metadata(len(tasks))),
                        tmp / "meta/tasks.parquet")
         stats = {k: m.stats() for k, m in global_stats.items()}
-        stats[CAMERA_KEY] = global_image.stats(shape=(3, 1, 1), count=total)
+        stats[CAMERA_KEY] = global_image.stats()
         (tmp / "meta/stats.json").write_text(json.dumps(stats, indent=2))
         info = {
             "codebase_version": CODEBASE_VERSION, "robot_type": sel.robot_type,

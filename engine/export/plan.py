@@ -46,7 +46,7 @@ class ExportPlan:
 
 def plan_export(store: Any, format: str, out: str | os.PathLike[str],
                 episodes: Sequence[str] | None = None, *, repo_id: str | None = None,
-                crf: int = 18) -> ExportPlan:
+                crf: int = 18, preset: str = "ultrafast") -> ExportPlan:
     """Select the episodes and compute the key (module docstring). Raises
     :class:`ExportError` for an unknown format, a bad store or unknown episodes."""
     if format not in FORMATS:
@@ -56,7 +56,11 @@ def plan_export(store: Any, format: str, out: str | os.PathLike[str],
     if format == "lerobot":
         from .video import VideoOptions
 
-        options = {"repo_id": repo_id, "video": VideoOptions(crf=int(crf)).to_dict()}
+        try:
+            video = VideoOptions(crf=int(crf), preset=preset)
+        except ValueError as e:
+            raise ExportError(str(e)) from None
+        options = {"repo_id": repo_id, "video": video.to_dict()}
     resolved = str(Path(out).absolute().resolve())
     inputs = {f"episode:{i}": sel.attempts[i] for i in sel.ids}
     key = stage_key(STAGE, EXPORT_VERSION, inputs, {"format": format, "order": sel.ids,
@@ -73,7 +77,8 @@ def run_export(plan: ExportPlan, *, overwrite: bool = False,
         from .lerobot import export_lerobot
         from .video import VideoOptions
 
-        video = VideoOptions(crf=int(plan.options["video"]["crf"]))
+        video = VideoOptions(crf=int(plan.options["video"]["crf"]),
+                             preset=str(plan.options["video"]["preset"]))
         summary = export_lerobot(plan.store, plan.out, repo_id=plan.options.get("repo_id"),
                                  episodes=plan.episodes, overwrite=overwrite, video=video,
                                  progress=progress)

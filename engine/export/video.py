@@ -18,19 +18,32 @@ from types import TracebackType
 
 import numpy as np
 
-__all__ = ["H264Writer", "VideoOptions", "even_size", "fps_fraction"]
+__all__ = ["PRESETS", "H264Writer", "VideoOptions", "even_size", "fps_fraction"]
+
+#: x264's speed presets, fastest first.
+PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow",
+           "slower", "veryslow")
 
 
 @dataclass(frozen=True)
 class VideoOptions:
     """Encoder settings: ``crf`` (x264 constant rate factor, 0 lossless .. 51; 18 is
-    visually near-lossless), ``preset`` (x264 speed preset), ``gop`` (frames between
-    keyframes; LeRobot records with 2 so that random access decodes at most one extra
-    frame)."""
+    visually near-lossless), ``preset`` (x264 speed preset: ``ultrafast`` by default, which
+    keeps an export within 2x the time to read the store; ``veryfast`` or slower give files
+    about half the size for 1.5-2x the encoding time), ``gop`` (frames between keyframes;
+    LeRobot records with 2 so that random access decodes at most one extra frame)."""
 
     crf: int = 18
-    preset: str = "veryfast"
+    preset: str = "ultrafast"
     gop: int = 2
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset: {self.preset!r} is not one of {', '.join(PRESETS)}")
+        if not 0 <= int(self.crf) <= 51:
+            raise ValueError(f"crf: must be 0..51, got {self.crf}")
+        if int(self.gop) < 1:
+            raise ValueError(f"gop: must be >= 1, got {self.gop}")
 
     def to_dict(self) -> dict[str, object]:
         return {"codec": "h264", "pix_fmt": "yuv420p", "crf": self.crf,
@@ -79,6 +92,7 @@ class H264Writer:
     def write(self, frames: np.ndarray | Iterable[np.ndarray]) -> None:
         """Append one frame [H,W,3] or a block [n,H,W,3] (uint8 RGB)."""
         import av
+        import cv2
 
         a = np.asarray(frames) if isinstance(frames, np.ndarray) else np.stack(list(frames))
         block = a[None] if a.ndim == 3 else a
@@ -89,7 +103,10 @@ class H264Writer:
             block = np.pad(block, ((0, 0), (0, self._pad[0]), (0, self._pad[1]), (0, 0)),
                            mode="edge")
         for rgb in block:
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+            # OpenCV's RGB -> I420 (BT.601, video range: what libswscale would do, at about
+            # half its cost)
+            yuv = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2YUV_I420)
+            frame = av.VideoFrame.from_ndarray(yuv, format="yuv420p")
             frame.pts = self.num_frames
             self._container.mux(self._stream.encode(frame))
             self.num_frames += 1
