@@ -124,12 +124,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=240)
     ap.add_argument("--width", type=int, default=320)
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--preset", default="ultrafast", help="x264 preset of the LeRobot export")
     ap.add_argument("--target", type=float, default=2.0, help="export / read ratio to meet")
     ap.add_argument("--note", default="", help="recorded with the result (e.g. machine load)")
     ap.add_argument("--json", required=True)
     a = ap.parse_args(argv)
 
     from engine.export import export_diffusion_policy, export_lerobot
+    from engine.export.video import VideoOptions
 
     load_start = os.getloadavg()
     tmp = Path(tempfile.mkdtemp(prefix="egoengine_export_speed_"))
@@ -143,8 +145,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"read: {read_s:.2f} s, CPU {read_cpu:.2f} s ({nbytes / 2**20:.0f} MiB)",
               flush=True)
         results: dict[str, Any] = {}
-        for name, fn in (("lerobot", lambda: export_lerobot(root, tmp / "lerobot",
-                                                            overwrite=True)),
+        for name, fn in (("lerobot", lambda: export_lerobot(
+                             root, tmp / "lerobot", overwrite=True,
+                             video=VideoOptions(preset=a.preset))),
                          ("diffusion-policy", lambda: export_diffusion_policy(
                              root, tmp / "dp.zarr", overwrite=True))):
             seconds, cpu, summary = _best(fn, a.repeats)
@@ -175,6 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         store=dict(episodes=a.episodes, frames=frames, frame_shape=shape,
                    made_by=f"copies of {a.source}" if a.source else "synthetic",
                    read_mib=round(nbytes / 2**20, 1)),
+        lerobot_video=VideoOptions(preset=a.preset).to_dict(),
         read_s=round(read_s, 3), read_cpu_s=round(read_cpu, 3), exports=results, target_ratio=a.target,
         machine=dict(platform=platform.platform(), cpus=os.cpu_count(),
                      python=platform.python_version(), loadavg_start=load_start,
