@@ -83,14 +83,14 @@ def export_diffusion_policy(store: Any, out_zarr: str | os.PathLike[str],
                                           compressors=comp, fill_value=0)
                   for name, (shape, dtype, chunks, comp) in specs.items()}
         ends = np.cumsum(np.asarray(sel.frames, dtype=np.int64))
-        offset = 0
-        for r in readers:
-            n = r.frames
-            arrays["state"][offset:offset + n] = np.asarray(r.proprio[...], dtype=np.float32)
-            arrays["action"][offset:offset + n] = np.asarray(r.action[...], dtype=np.float32)
-            if "object_poses" in arrays:
-                arrays["object_poses"][offset:offset + n] = np.asarray(r.object_poses[...])
-            offset += n
+        # the small arrays: gathered, then written once (no chunk rewritten per episode)
+        arrays["state"][...] = np.concatenate([np.asarray(r.proprio[...], dtype=np.float32)
+                                               for r in readers])
+        arrays["action"][...] = np.concatenate([np.asarray(r.action[...], dtype=np.float32)
+                                                for r in readers])
+        if "object_poses" in arrays:
+            arrays["object_poses"][...] = np.concatenate([np.asarray(r.object_poses[...])
+                                                          for r in readers])
         # images: read ahead in a background thread, written in chunk-aligned spans of
         # several chunks (zarr writes a span's chunks concurrently; no chunk is rewritten)
         span = frames_per_chunk * max(1, _IMG_SPAN_BYTES // (frames_per_chunk * h * w * 3))
