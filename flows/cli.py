@@ -70,6 +70,22 @@ def split_paths_and_overrides(items: Sequence[str]) -> tuple[list[str], list[str
     return paths, overrides
 
 
+def _flow_module(name: str) -> Any:
+    """``flows.<name>`` (Prefect loads here), or None after one error line on stderr when it
+    cannot be imported. ``name`` is one of this module's constants, never user input.
+    Prefect's ephemeral server gets 20 s to start by default: too little on a busy 2-core
+    worker, so it gets 90 (a user's explicit setting wins)."""
+    import importlib
+
+    os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "90")
+    try:
+        return importlib.import_module(f"flows.{name}")
+    except ImportError as e:
+        print(f"egoengine {name}: error: the {name} flow is not available: {e}",
+              file=sys.stderr)
+        return None
+
+
 def cmd_convert(args: argparse.Namespace) -> int:
     """``egoengine convert PATH... --store STORE``: checks, then the flow (with the stage
     bar on stderr), then the table."""
@@ -102,16 +118,12 @@ def cmd_convert(args: argparse.Namespace) -> int:
     except StoreError as e:
         raise UsageError(f"--store: {e}") from None
 
-    try:
-        # Prefect's ephemeral server gets 20 s to start by default: too little on a busy
-        # 2-core worker; a user's explicit setting wins.
-        os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "90")
-        from flows.convert import CHAIN, ConvertParams, convert, with_dask  # Prefect loads here
-        from flows.progress import StageBar, TaskRunWatcher, state_counts
-    except ImportError as e:
-        print(f"egoengine convert: error: the convert flow is not available: {e}",
-              file=sys.stderr)
+    mod = _flow_module("convert")
+    if mod is None:
         return EXIT_FAILED
+    CHAIN, ConvertParams, convert, with_dask = (mod.CHAIN, mod.ConvertParams, mod.convert,
+                                                mod.with_dask)
+    from flows.progress import StageBar, TaskRunWatcher, state_counts
 
     params = ConvertParams(videos=paths, store=store, work=args.work, config=args.config,
                            overrides=overrides, retries=args.retries)
@@ -285,13 +297,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     except DeviceError as e:
         raise UsageError(str(e)) from None
 
-    try:
-        os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "90")
-        from flows.train import TrainParams, listening, train  # Prefect loads here
-    except ImportError as e:
-        print(f"egoengine train: error: the train flow is not available: {e}",
-              file=sys.stderr)
+    mod = _flow_module("train")
+    if mod is None:
         return EXIT_FAILED
+    TrainParams, listening, train = mod.TrainParams, mod.listening, mod.train
     params = TrainParams(store=args.store, out=args.out, work=args.work, task=args.task,
                          source=args.source, success_only=args.success_only,
                          episodes=episodes, steps=args.steps, batch_size=args.batch_size,
@@ -373,13 +382,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise UsageError(f"--model {e}") from None
     if args.out:
         check_output_folder(Path(args.out), "--out")
-    try:
-        os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "90")
-        from flows.evaluate import EvaluateParams, evaluate, listening  # Prefect loads here
-    except ImportError as e:
-        print(f"egoengine evaluate: error: the evaluate flow is not available: {e}",
-              file=sys.stderr)
+    mod = _flow_module("evaluate")
+    if mod is None:
         return EXIT_FAILED
+    EvaluateParams, evaluate, listening = mod.EvaluateParams, mod.evaluate, mod.listening
     params = EvaluateParams(model=args.model, task=args.task, trials=args.trials,
                             seed_start=args.seed_start, out=args.out,
                             n_action_steps=args.n_action_steps, max_steps=args.max_steps,
