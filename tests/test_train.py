@@ -194,7 +194,9 @@ def test_cli_train(store: DatasetStore, tmp_path: Path,
     assert len(err) == 1 and "no committed episode matches" in err[0] and "aria" in err[0]
     assert main([*argv, "--set", "hiden_dim=3"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["egoengine train: config error: override: hiden_dim: unknown key"]
+    assert len(err) == 1 and err[0].startswith(
+        "egoengine train: config error: override: hiden_dim: unknown key (known: ") \
+        and "hidden_dim" in err[0]
     junk = tmp_path / "junk"
     junk.mkdir()
     (junk / "notes.txt").write_text("mine")
