@@ -5,9 +5,8 @@ synthetic world) and actions (retargeted = the solver's reference, solved = comm
 same names everywhere, ``full`` identical to the committed episode, re-builds skipped, clear
 errors; and the downstream benchmark's smoke run and statistics (benchmarks/downstream.py).
 
-Two tiny synthetic mustard episodes are converted once per module (Replay, OpenCV
-inpainting, no previews) through the convert flow's stages (``engine.pipeline.run_stage``,
-as the flow's tasks run them)."""
+Two tiny synthetic mustard episodes are converted once per session by the convert flow
+(``convert_flow_store`` in tests/conftest.py: Replay, OpenCV inpainting, no previews)."""
 
 from __future__ import annotations
 
@@ -31,25 +30,12 @@ from engine.sim.scene import transform_q
 from engine.store.store import DatasetStore
 from engine.visual.robot import finite_steps
 
-TINY = SynthConfig(width=96, height=72, preview=False, write_stereo=False,
-                   write_object_poses=True)
-
 
 @pytest.fixture(scope="module")
-def converted(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A store (= work folder) with two converted mustard episodes."""
-    from benchmarks.downstream import convert_episode
-    from engine.synth.generate import synthesize
-
-    root = tmp_path_factory.mktemp("converted")
-    store = root / "store"
-    DatasetStore(store, create=True)
-    for seed in (0, 1):
-        ep = root / f"mustard_{seed}"
-        synthesize("mustard", seed, ep, TINY, seconds=5.7)
-        convert_episode(str(ep), str(store), "given", None,
-                        ["solve.mode=replay", "visual.inpainter=opencv"])
-    return store
+def converted(convert_flow_store: Path) -> Path:
+    """The session's store (= work folder) made by the convert flow from two tiny mustard
+    episodes (tests/conftest.py: seeds 0, 1; Replay, OpenCV inpainting)."""
+    return convert_flow_store
 
 
 @pytest.fixture(scope="module")
