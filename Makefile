@@ -64,11 +64,15 @@ demo: bootstrap
 	@$(VENV)/bin/egoengine store info $(DEMO_STORE)
 	@$(VENV)/bin/egoengine report $(DEMO_STORE)
 
+# two pytest workers (pytest-xdist), one test file each at a time (--dist loadfile keeps a
+# module's fixtures in one process): much of the suite waits on Prefect servers, browsers
+# and subprocesses, so two workers on a 2-core machine finish well before one (timings:
+# docs/development.md)
 test: bootstrap chromium
-	$(VENV)/bin/python -m pytest -q --durations=15
+	$(VENV)/bin/python -m pytest -q -n 2 --dist loadfile --durations=15
 
 test-fast: bootstrap
-	$(VENV)/bin/python -m pytest -q -m "not slow"
+	$(VENV)/bin/python -m pytest -q -n 2 --dist loadfile -m "not slow"
 
 bench-synth: bootstrap
 	@mkdir -p benchmarks/results
