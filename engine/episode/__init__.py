@@ -13,7 +13,7 @@ from .landmarks import (ARIA_NAMES, ARIA_TO_OURS, LANDMARK_INDEX, LANDMARK_NAMES
 from .meta import HAND_SLOTS, SCHEMA_VERSION, DepthSpec, EpisodeMeta, ObjectSpec, StereoSpec
 from .reader import Episode, read_episode
 from .validate import validate_episode
-from .video import (PreviewWriter, VideoReader, VideoWriter, count_frames, iter_video,
+from .video import (H264Writer, PreviewWriter, VideoReader, VideoWriter, count_frames, iter_video,
                     read_video, write_preview)
 from .writer import EpisodeWriter
 
@@ -22,7 +22,7 @@ __all__ = [
     "MEDIAPIPE_NAMES", "MEDIAPIPE_TO_OURS", "NUM_LANDMARKS", "OURS_TO_ARIA", "SCHEMA_VERSION",
     "THUMB_CMC_FRACTION", "WHOLE_FILE",
     "CameraIntrinsics", "DepthSpec", "Episode", "EpisodeError", "EpisodeMeta", "EpisodeWriter",
-    "HandTracks", "ObjectSpec", "PreviewWriter", "Problem", "StereoSpec", "VideoReader",
+    "H264Writer", "HandTracks", "ObjectSpec", "PreviewWriter", "Problem", "StereoSpec", "VideoReader",
     "VideoWriter",
     "aria_to_ours", "count_frames", "format_problems", "iter_video", "mediapipe_to_ours",
     "read_episode", "read_video", "slot", "validate_episode", "wrist_pose_from_keypoints",

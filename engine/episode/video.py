@@ -1,9 +1,10 @@
 """MP4 video helpers. Public frames are RGB uint8 [H, W, 3]; OpenCV's BGR stays inside.
 
 Two writers: :class:`VideoWriter` (OpenCV: the episode format's own ``rgb.mp4`` in mp4v and
-the lossless FFV1 stereo view) and :class:`PreviewWriter` (PyAV: every preview a person
-looks at — report, Prefect artifacts, exports — as H.264 yuv420p MP4, which browsers play;
-OpenCV's wheel has no H.264 encoder and browsers do not play mp4v).
+the lossless FFV1 stereo view) and :class:`H264Writer` (PyAV: H.264 yuv420p MP4, which
+browsers play; OpenCV's wheel has no H.264 encoder and browsers do not play mp4v) — as
+:class:`PreviewWriter` every preview a person looks at (report, Prefect artifacts,
+evaluation videos), and the exports' videos (``engine.export.video``).
 """
 
 from __future__ import annotations
@@ -72,53 +73,88 @@ class VideoWriter:
         self.close()
 
 
-class PreviewWriter:
-    """Write RGB uint8 frames [height, width, 3] at ``fps`` to a browser-playable MP4:
-    H.264 (libx264, PyAV's bundled FFmpeg), yuv420p, ``+faststart`` (index first, so a
-    ``<video>`` starts before the whole file is read). Width and height must be even
-    (yuv420p halves the chroma planes). Lossy: a preview, never read back as data.
-    Same interface as :class:`VideoWriter` (``write``, ``close``, context manager)."""
+class H264Writer:
+    """Write RGB uint8 frames [height, width, 3] (or blocks [n, height, width, 3]) at
+    ``fps`` to an H.264 (libx264, PyAV's bundled FFmpeg) yuv420p MP4 — the project's one
+    H.264 encoder, for the previews (:class:`PreviewWriter`) and the exports' videos
+    (``engine.export.video``). Frame i has the presentation time i / fps exactly (time base
+    1 / fps). ``crf`` (0 lossless .. 51), ``preset`` (x264's speed preset), ``gop`` (frames
+    between keyframes; None: x264's default), ``bframes`` (None: x264's default),
+    ``faststart`` (the index first, so a ``<video>`` starts before the whole file is read),
+    ``pad_odd`` (odd sizes padded to even by repeating the last row / column, since yuv420p
+    halves the chroma planes; else odd sizes are refused), ``fast_yuv`` (RGB -> I420 by
+    OpenCV, BT.601 video range, at about half libswscale's cost but with a plainer chroma
+    filter: about 2 dB less PSNR on sharp colour edges; else FFmpeg's libswscale). I/O and
+    encoder errors are one :class:`EpisodeError` naming the file."""
 
-    def __init__(self, path: str | Path, fps: float, width: int, height: int,
-                 crf: int = PREVIEW_CRF) -> None:
+    _what = "video"  # in messages
+
+    def __init__(self, path: str | Path, fps: float, width: int, height: int, *,
+                 crf: int = PREVIEW_CRF, preset: str = "veryfast", gop: int | None = None,
+                 bframes: int | None = None, faststart: bool = True,
+                 pad_odd: bool = False, fast_yuv: bool = False) -> None:
         self.path = Path(path)
+        self.fast_yuv = bool(fast_yuv)
         self.width, self.height = int(width), int(height)
         self.num_frames = 0
         self._container = None
-        if self.width % 2 or self.height % 2 or self.width <= 0 or self.height <= 0:
-            raise ValueError(f"{self.path}: preview width and height must be even and > 0, "
+        if self.width <= 0 or self.height <= 0 or (
+                not pad_odd and (self.width % 2 or self.height % 2)):
+            raise ValueError(f"{self.path}: {self._what} width and height must be "
+                             f"{'' if pad_odd else 'even and '}> 0, "
                              f"got {self.width}x{self.height}")
         if not (np.isfinite(fps) and fps > 0):
-            raise ValueError(f"{self.path}: preview fps must be > 0, got {fps}")
+            raise ValueError(f"{self.path}: {self._what} fps must be > 0, got {fps}")
+        self._pad = (self.height % 2, self.width % 2)
         try:
             import av
         except ImportError as e:  # a dependency of the package: a broken install
-            raise EpisodeError(f"{self.path}: writing an H.264 preview needs PyAV "
-                               "(pip install av)") from e
+            raise EpisodeError(f"{self.path}: writing H.264 needs PyAV (pip install av)") from e
         try:
             self._container = av.open(str(self.path), "w", format="mp4",
-                                      options={"movflags": "+faststart"})
-            rate = Fraction(float(fps)).limit_denominator(10000)
-            self._stream = self._container.add_stream(PREVIEW_CODEC, rate=rate)
-            self._stream.width, self._stream.height = self.width, self.height
-            self._stream.pix_fmt = PREVIEW_PIX_FMT
-            self._stream.options = {"crf": str(int(crf)), "preset": "veryfast"}
+                                      options={"movflags": "+faststart"} if faststart else {})
+            rate = Fraction(float(fps)).limit_denominator(1001)
+            stream = self._container.add_stream(PREVIEW_CODEC, rate=rate)
+            stream.width, stream.height = self.width + self._pad[1], self.height + self._pad[0]
+            stream.pix_fmt = PREVIEW_PIX_FMT
+            stream.time_base = 1 / rate
+            opts = {"crf": str(int(crf)), "preset": preset}
+            if gop is not None:
+                stream.codec_context.gop_size = int(gop)
+                opts["keyint_min"] = str(int(gop))
+            if bframes is not None:
+                stream.codec_context.max_b_frames = int(bframes)
+                opts["bf"] = str(int(bframes))
+            stream.options = opts
+            self._stream = stream
         except (OSError, av.error.FFmpegError, ValueError) as e:
             self._abort()
-            raise EpisodeError(f"{self.path}: cannot open H.264 preview for writing "
+            raise EpisodeError(f"{self.path}: cannot open H.264 {self._what} for writing "
                                f"({type(e).__name__}: {e})") from e
 
-    def write(self, rgb: np.ndarray, name: str = "rgb") -> None:
-        """Append one frame; ``name`` is used in the error message for a bad frame."""
+    def write(self, frames: np.ndarray, name: str = "rgb") -> None:
+        """Append one frame [H,W,3] or a block [n,H,W,3] (uint8 RGB); ``name`` is used in
+        the error message for a bad frame."""
         import av
 
         if self._container is None:
-            raise EpisodeError(f"{self.path}: preview writer is closed")
-        check_rgb(rgb, self.height, self.width, name)
-        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
-        frame.pts = self.num_frames
-        self._mux(frame)
-        self.num_frames += 1
+            raise EpisodeError(f"{self.path}: {self._what} writer is closed")
+        a = np.asarray(frames)
+        block = a[None] if a.ndim == 3 else a
+        if a.ndim not in (3, 4):
+            check_rgb(a, self.height, self.width, name)  # raises
+        for k, rgb in enumerate(block):
+            check_rgb(rgb, self.height, self.width, name if a.ndim == 3 else f"{name}[{k}]")
+            if any(self._pad):
+                rgb = np.pad(rgb, ((0, self._pad[0]), (0, self._pad[1]), (0, 0)), mode="edge")
+            if self.fast_yuv:
+                yuv = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2YUV_I420)
+                frame = av.VideoFrame.from_ndarray(yuv, format="yuv420p")
+            else:
+                frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+            frame.pts = self.num_frames
+            self._mux(frame)
+            self.num_frames += 1
 
     def _mux(self, frame: Any) -> None:
         """Encode ``frame`` (``None``: flush) and write its packets; the file itself is
@@ -131,7 +167,7 @@ class PreviewWriter:
                 self._container.mux(packet)
         except (OSError, av.error.FFmpegError) as e:
             self._abort()
-            raise EpisodeError(f"{self.path}: cannot write the H.264 preview "
+            raise EpisodeError(f"{self.path}: cannot write the H.264 {self._what} "
                                f"({type(e).__name__}: {e})") from e
 
     def close(self) -> None:
@@ -153,12 +189,25 @@ class PreviewWriter:
             except (OSError, ValueError, av.error.FFmpegError):  # a file that never opened
                 pass
 
-    def __enter__(self) -> PreviewWriter:
+    def __enter__(self) -> H264Writer:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close()
+
+
+class PreviewWriter(H264Writer):
+    """Write RGB uint8 frames [height, width, 3] at ``fps`` to a browser-playable MP4:
+    :class:`H264Writer` with the preview settings (crf ``PREVIEW_CRF``, x264 ``veryfast``,
+    ``+faststart``); width and height must be even. Lossy: a preview, never read back as
+    data. Same interface as :class:`VideoWriter` (``write``, ``close``, context manager)."""
+
+    _what = "preview"
+
+    def __init__(self, path: str | Path, fps: float, width: int, height: int,
+                 crf: int = PREVIEW_CRF) -> None:
+        super().__init__(path, fps, width, height, crf=crf, preset="veryfast", faststart=True)
 
 
 def write_preview(path: str | Path, frames: Iterable[np.ndarray] | np.ndarray,
