@@ -39,23 +39,16 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 DIM = 18  # XHand on a floating wrist: 6 wrist + 12 finger joints
 
 
 def _synthetic(e: int, frames: int, height: int, width: int) -> dict[str, Any]:
-    import cv2
+    """The loader benchmark's synthetic episode (noise +-2) with this benchmark's attributes."""
+    from loader_throughput import synthetic_episode
 
-    rng = np.random.default_rng(e)
-    coarse = rng.integers(0, 256, (frames, 6, 8, 3), dtype=np.uint8)
-    rgb = np.stack([cv2.resize(c, (width, height), interpolation=cv2.INTER_LINEAR)
-                    for c in coarse])
-    rgb = np.clip(rgb.astype(np.int16) + rng.integers(-2, 3, rgb.shape), 0, 255
-                  ).astype(np.uint8)
-    t = np.linspace(0, 1, frames, dtype=np.float32)[:, None]
-    proprio = np.sin(3 * t + rng.normal(size=(1, DIM))).astype(np.float32)
-    return dict(rgb=rgb, proprio=proprio, action=np.roll(proprio, -1, axis=0),
-                object_poses=np.tile(np.eye(4), (frames, 1, 1, 1)), object_names=["box"],
+    return dict(**synthetic_episode(e, frames, height, width, noise=2),
                 fps=30.0, source="synthetic", task="mustard", metrics={"sr": 1.0},
                 provenance={"benchmark": "export_speed"}, robot_type="xhand_right",
                 proprio_names=[f"q{i}" for i in range(DIM)],

@@ -38,26 +38,34 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 DIM = 18  # XHand on a floating wrist: 6 wrist + 12 finger joints
 
 
-def write_store(root: Path, episodes: int, frames: int, height: int, width: int) -> None:
-    """``episodes`` synthetic episodes of ``frames`` frames of height x width px."""
+def synthetic_episode(e: int, frames: int, height: int, width: int,
+                      noise: int = 4) -> dict[str, Any]:
+    """Episode ``e``'s arrays (seeded by ``e``): ``frames`` RGB frames of height x width px
+    (smooth colour fields upsampled from 6 x 8, plus uniform noise of +-``noise``), 18
+    proprio columns (sines) and the next row as the action, one static object."""
     import cv2
 
+    rng = np.random.default_rng(e)
+    coarse = rng.integers(0, 256, (frames, 6, 8, 3), dtype=np.uint8)
+    rgb = np.stack([cv2.resize(c, (width, height), interpolation=cv2.INTER_LINEAR)
+                    for c in coarse])
+    rgb = np.clip(rgb.astype(np.int16) + rng.integers(-noise, noise + 1, rgb.shape), 0, 255
+                  ).astype(np.uint8)
+    t = np.linspace(0, 1, frames, dtype=np.float32)[:, None]
+    proprio = np.sin(3 * t + rng.normal(size=(1, DIM))).astype(np.float32)
+    return dict(rgb=rgb, proprio=proprio, action=np.roll(proprio, -1, axis=0),
+                object_poses=np.tile(np.eye(4), (frames, 1, 1, 1)), object_names=["box"])
+
+
+def write_store(root: Path, episodes: int, frames: int, height: int, width: int) -> None:
+    """``episodes`` synthetic episodes of ``frames`` frames of height x width px."""
     from engine.store.store import DatasetStore
 
     store = DatasetStore(root, create=True)
     names = [f"joint_{i}" for i in range(DIM)]
     for e in range(episodes):
-        rng = np.random.default_rng(e)
-        coarse = rng.integers(0, 256, (frames, 6, 8, 3), dtype=np.uint8)
-        rgb = np.stack([cv2.resize(c, (width, height), interpolation=cv2.INTER_LINEAR)
-                        for c in coarse])
-        rgb = np.clip(rgb.astype(np.int16) + rng.integers(-4, 5, rgb.shape), 0, 255
-                      ).astype(np.uint8)
-        t = np.linspace(0, 1, frames, dtype=np.float32)[:, None]
-        proprio = np.sin(3 * t + rng.normal(size=(1, DIM))).astype(np.float32)
         store.write_episode(
-            f"ep_{e:03d}", rgb=rgb, proprio=proprio, action=np.roll(proprio, -1, axis=0),
-            object_poses=np.tile(np.eye(4), (frames, 1, 1, 1)), object_names=["box"],
+            f"ep_{e:03d}", **synthetic_episode(e, frames, height, width),
             fps=30.0, source="synthetic", task="mustard", metrics={"success": True},
             provenance={"code_version": "benchmark"}, robot_type="xhand",
             proprio_names=names, action_names=[f"{n}_act" for n in names])
