@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -320,20 +320,13 @@ class ExpertReplay:
     """The solved controls of one episode replayed in its synthetic robot world.
 
     ``frames`` uint8 [N,H,W,3] rendered by the simulator from the episode's camera (the
-    robot hand in the human's place; no removal, no blending); ``proprio`` [N,nq] the
-    replay's simulated joints and ``action`` [N,nu] the solved commands (sim frame, as
-    :func:`solved_actions`); ``object_poses`` [N,K,4,4] the replay's object bodies (world
-    frame) of ``object_names``; ``agreement`` compares the replay with the solve."""
+    robot hand in the human's place; no removal, no blending); ``actions``: ``proprio``
+    [N,nq] the replay's simulated joints and ``action`` [N,nu] the solved commands (sim
+    frame, as :func:`solved_actions`), ``object_poses`` [N,K,4,4] the replay's object
+    bodies (world frame), ``agreement`` comparing the replay with the solve."""
 
     frames: np.ndarray
-    proprio: np.ndarray
-    action: np.ndarray
-    object_poses: np.ndarray
-    object_names: list[str]
-    robot_type: str
-    proprio_names: list[str]
-    action_names: list[str]
-    agreement: dict[str, Any]
+    actions: Actions
 
 
 #: one replay kept: the expert's frames and actions providers of an episode share it
@@ -382,15 +375,14 @@ def _check_same_world(episode: EpisodeArtifacts, ep: Any, world: Any) -> None:
         raise SourceError(f"episode {eid}: the rebuilt world's camera trajectory differs "
                           f"from {where / 'camera_poses.npy'} (max {cam_err:.2e}): not the "
                           "world the episode was made in")
-    gt = ep.gt_object_poses() or {}
-    start = world.record().object_poses
-    for name, poses in gt.items():
-        if name in start:
-            err = float(np.abs(start[name][0] - np.asarray(poses[0], float)).max())
-            if err > 1e-4:
-                raise SourceError(f"episode {eid}: the rebuilt world's {name!r} starts "
-                                  f"{err:.2e} away from gt/object_poses.npz frame 0: not "
-                                  "the world the episode was made in")
+    from engine.synth.truth import gt_pose_errors
+
+    start = {name: p[:1] for name, p in world.record().object_poses.items()}
+    for name, err in gt_pose_errors(ep, start).items():
+        if err > 1e-4:
+            raise SourceError(f"episode {eid}: the rebuilt world's {name!r} starts "
+                              f"{err:.2e} away from gt/object_poses.npz frame 0: not "
+                              "the world the episode was made in")
 
 
 def expert_replay(episode: EpisodeArtifacts) -> ExpertReplay:
@@ -473,9 +465,11 @@ def expert_replay(episode: EpisodeArtifacts) -> ExpertReplay:
         "world": {"task": episode.task, "seed": seed, "seconds": seconds,
                   "width": cfg.width, "height": cfg.height},
     }
-    out = ExpertReplay(r.frames, r.proprio.astype(np.float32), action, poses, names,
-                       robot.robot_type, robot.proprio_names(side), robot.action_names(side),
-                       agreement)
+    out = ExpertReplay(r.frames, Actions(
+        r.proprio.astype(np.float32), action, poses, names, robot.robot_type,
+        robot.proprio_names(side), robot.action_names(side),
+        f"solve {SolveArtifact.NPZ} ctrl as commit stores it; proprio and object poses from "
+        "its replay in the synthetic robot world", agreement=agreement))
     _REPLAY_CACHE.clear()
     _REPLAY_CACHE[key] = out
     return out
@@ -484,20 +478,17 @@ def expert_replay(episode: EpisodeArtifacts) -> ExpertReplay:
 def expert_frames(episode: EpisodeArtifacts) -> Frames:
     """The expert replay's frames (:func:`expert_replay`), rendered by the simulator."""
     r = expert_replay(episode)
+    world = r.actions.agreement["world"]
     return Frames(_check_frames(episode, r.frames, episode.episode_dir), None,
                   "the solved controls replayed in the synthetic robot world "
-                  f"({r.agreement['world']['task']}, seed {r.agreement['world']['seed']}), "
+                  f"({world['task']}, seed {world['seed']}), "
                   "rendered by the simulator (true robot observations)")
 
 
 def expert_actions(episode: EpisodeArtifacts) -> Actions:
     """The solved actions with the expert replay's own proprio and object poses."""
-    r = expert_replay(episode)
-    return Actions(r.proprio, r.action, r.object_poses, r.object_names, r.robot_type,
-                   r.proprio_names, r.action_names,
-                   f"solve {SolveArtifact.NPZ} ctrl as commit stores it; proprio and object "
-                   "poses from its replay in the synthetic robot world",
-                   agreement=dict(r.agreement))
+    a = expert_replay(episode).actions
+    return replace(a, agreement=dict(a.agreement))
 
 
 # ---------------------------------------------------------------------------- sources

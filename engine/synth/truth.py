@@ -13,6 +13,7 @@ then rendered
 from __future__ import annotations
 
 from dataclasses import dataclass
+from collections.abc import Mapping
 from typing import Callable
 
 import mujoco
@@ -47,6 +48,20 @@ class SynthTruth:
         return self.sim.sim.restore(self.sim.res, k)
 
 
+def gt_pose_errors(ep: Episode, poses: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """Max absolute error of ``poses[name]`` ([n,4,4] ``T_world_obj``, frames 0..n-1)
+    against the episode's ground-truth poses (``gt/object_poses.npz``) of the same frames,
+    for every object both have; ``{}`` when the episode wrote no ground-truth poses. The
+    one place outside the generator that reads them for checking a rebuilt world."""
+    gt = ep.gt_object_poses() or {}
+    out = {}
+    for name, truth in gt.items():
+        if name in poses:
+            got = np.asarray(poses[name], float)
+            out[name] = float(np.abs(got - np.asarray(truth, float)[:len(got)]).max())
+    return out
+
+
 def rebuild(ep: Episode) -> SynthTruth:
     """Re-create the world of synthetic episode ``ep``; raises :class:`TruthError` when
     the episode was not made by ``engine.synth`` or the rebuild does not reproduce it."""
@@ -63,16 +78,13 @@ def rebuild(ep: Episode) -> SynthTruth:
                           hfov_deg=float(extra.get("hfov_deg", 74.0)),
                           keypoint_noise_m=float(extra.get("keypoint_noise_m", 0.005)))
     e = simulate_episode(ep.meta.task, int(extra["seed"]), cfg, extra.get("seconds"))
-    gt = ep.gt_object_poses()
     if e.n != ep.num_frames:
         raise TruthError(f"{where}: rebuilt world has {e.n} frames, the episode "
                          f"{ep.num_frames}: the synth config differs")
-    if gt:
-        for name, poses in gt.items():
-            got = e.res.record.object_poses[name]
-            if np.abs(got - poses).max() > 1e-4:
-                raise TruthError(f"{where}: the rebuilt world does not reproduce object "
-                                 f"{name!r} (max pose error {np.abs(got - poses).max():.2e})")
+    for name, err in gt_pose_errors(ep, e.res.record.object_poses).items():
+        if err > 1e-4:
+            raise TruthError(f"{where}: the rebuilt world does not reproduce object "
+                             f"{name!r} (max pose error {err:.2e})")
     model = e.info.model  # the world's own model: only this module renders it from here on
     model.geom_group[np.asarray(e.info.human_geom_ids, int)] = HIDDEN_GROUP
     return SynthTruth(e, model, [o.name for o in e.setup.objects], cfg.width, cfg.height)
