@@ -41,12 +41,13 @@ from dataclasses import dataclass, field
 import mink
 import mujoco
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from engine.config import RetargetConfig
 from engine.errors import EgoEngineError
 from engine.robots import WRIST_JOINTS, XHAND, Embodiment, wrist_qpos
 from engine.robots.xhand import FINGERS
+from engine.twin.track_filter import fill_pose_gaps
 
 #: MediaPipe landmark indices of the XHand's fingertips, thumb to pinky (its tip-site
 #: order; another hand: ``Embodiment.tip_landmarks``).
@@ -203,12 +204,7 @@ def fill_gaps(keypoints: np.ndarray, wrist_pose: np.ndarray, confidence: np.ndar
     flat = kp.reshape(n, -1)
     for c in range(flat.shape[1]):
         flat[bad, c] = np.interp(t[bad], good, flat[good, c])
-    for c in range(3):
-        W[bad, c, 3] = np.interp(t[bad], good, W[good, c, 3])
-    tb = np.clip(t[bad], good[0], good[-1])
-    rots = Slerp(good.astype(float), Rotation.from_matrix(W[good, :3, :3]))(tb)
-    W[bad, :3, :3] = rots.as_matrix()
-    W[bad, 3, :] = (0.0, 0.0, 0.0, 1.0)
+    W[:] = fill_pose_gaps(W, tracked)
     return flat.reshape(kp.shape), W, tracked, gaps
 
 

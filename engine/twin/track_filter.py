@@ -56,27 +56,31 @@ def smooth_track(poses: np.ndarray, confidence: np.ndarray, half_window: int = 2
     return out
 
 
+def fill_pose_gaps(poses: np.ndarray, good: np.ndarray) -> np.ndarray:
+    """Poses [N, 4, 4] with the frames where ``good`` [N] is false filled from the good
+    ones: positions linearly, rotations by slerp, frames before the first / after the last
+    good one holding it. Needs at least one good frame; returns a new float64 array."""
+    P = np.asarray(poses, np.float64).copy()
+    idx = np.flatnonzero(good)
+    bad = np.flatnonzero(~np.asarray(good, bool))
+    if len(bad) == 0:
+        return P
+    t = bad.astype(float)
+    for k in range(3):
+        P[bad, k, 3] = np.interp(t, idx, P[idx, k, 3])
+    rots = Slerp(idx.astype(float), Rotation.from_matrix(P[idx, :3, :3]))(
+        np.clip(t, idx[0], idx[-1]))
+    P[bad, :3, :3] = rots.as_matrix()
+    P[bad, 3, :] = (0.0, 0.0, 0.0, 1.0)
+    return P
+
+
 def interpolate_low_confidence(poses: np.ndarray, confidence: np.ndarray,
                                min_confidence: float) -> np.ndarray:
     """Poses [N, 4, 4] with the frames below ``min_confidence`` interpolated from the
-    nearest confident frames (module doc); the input itself when no frame is below, or
-    when none is confident (nothing to interpolate from)."""
-    c = np.asarray(confidence, np.float64)
-    good = c >= min_confidence
+    nearest confident frames (:func:`fill_pose_gaps`); the input itself when no frame is
+    below, or when none is confident (nothing to interpolate from)."""
+    good = np.asarray(confidence, np.float64) >= min_confidence
     if good.all() or not good.any():
         return poses
-    P = np.asarray(poses, np.float64).copy()
-    idx = np.nonzero(good)[0]
-    bad = np.nonzero(~good)[0]
-    before = bad[bad < idx[0]]
-    after = bad[bad > idx[-1]]
-    P[before] = P[idx[0]]
-    P[after] = P[idx[-1]]
-    inner = bad[(bad > idx[0]) & (bad < idx[-1])]
-    if len(inner):
-        R = Rotation.from_matrix(P[idx, :3, :3])
-        P[inner, :3, :3] = Slerp(idx.astype(float), R)(inner.astype(float)).as_matrix()
-        for k in range(3):
-            P[inner, k, 3] = np.interp(inner, idx, P[idx, k, 3])
-        P[inner, 3] = [0.0, 0.0, 0.0, 1.0]
-    return P
+    return fill_pose_gaps(poses, good)
